@@ -1,0 +1,95 @@
+"""Who is calling, and may they: every endpoint declares its roles through ``RoleGuard``.
+
+Credentials are either ``Authorization: Bearer dft_…`` (REST clients; no CSRF since the
+browser never sends it by itself) or the ``dfactory_session`` cookie (browsers), in
+which case state-changing methods must echo the session's CSRF token in ``X-CSRF-Token``.
+Admins pass every guard.
+"""
+
+from __future__ import annotations
+
+import hmac
+from dataclasses import dataclass
+from typing import Annotated
+
+from fastapi import Depends, Request
+from sqlalchemy.orm import Session
+
+from backend.auth import service
+from backend.auth.models import Role, User, UserSession
+from backend.dependencies import get_db
+from backend.kit.errors import Forbidden, NotAuthenticated
+
+SESSION_COOKIE = "dfactory_session"
+CSRF_COOKIE = "dfactory_csrf"
+CSRF_HEADER = "X-CSRF-Token"
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
+@dataclass(frozen=True)
+class Principal:
+    user: User
+    session: UserSession | None  # None when authenticated by API token
+
+
+def _bearer(request: Request) -> str | None:
+    header = request.headers.get("authorization", "")
+    scheme, _, value = header.partition(" ")
+    if scheme.lower() == "bearer" and value:
+        return value.strip()
+    return None
+
+
+def resolve_principal(db: Session, request: Request, *, check_csrf: bool) -> Principal:
+    """Authenticate a request (HTTP or WebSocket handshake).
+
+    Raises:
+        NotAuthenticated: no or invalid credentials (401).
+        Forbidden: cookie session without a matching CSRF token on an unsafe method (403).
+    """
+    token = _bearer(request)
+    if token is not None:
+        user = service.resolve_api_token(db, token)
+        if user is None:
+            raise NotAuthenticated("invalid or revoked API token")
+        return Principal(user=user, session=None)
+    cookie = request.cookies.get(SESSION_COOKIE)
+    if cookie:
+        resolved = service.resolve_session(db, cookie)
+        if resolved is None:
+            raise NotAuthenticated("session expired or revoked; log in again")
+        user, row = resolved
+        if check_csrf and request.method not in SAFE_METHODS:
+            sent = request.headers.get(CSRF_HEADER, "")
+            if not hmac.compare_digest(sent, row.csrf_token):
+                raise Forbidden(f"missing or wrong {CSRF_HEADER} header for a cookie session")
+        return Principal(user=user, session=row)
+    raise NotAuthenticated(
+        "authentication required: send `Authorization: Bearer <api token>` or log in"
+    )
+
+
+class RoleGuard:
+    """Dependency that admits users holding any of ``roles`` (empty: any signed-in user)."""
+
+    def __init__(self, *roles: Role) -> None:
+        self.roles = frozenset(roles)
+
+    def __call__(self, request: Request, db: Annotated[Session, Depends(get_db)]) -> Principal:
+        principal = resolve_principal(db, request, check_csrf=True)
+        user = principal.user
+        if self.roles and Role.admin.value not in user.roles and not user.has_any_role(self.roles):
+            raise Forbidden(
+                f"this endpoint needs one of the roles {sorted(r.value for r in self.roles)}",
+                detail={"your_roles": user.roles},
+            )
+        request.state.principal = principal
+        return principal
+
+
+AnyUser = Annotated[Principal, Depends(RoleGuard())]
+AdminOnly = Annotated[Principal, Depends(RoleGuard(Role.admin))]
+TutorOnly = Annotated[Principal, Depends(RoleGuard(Role.tutor))]
+LabelerOnly = Annotated[Principal, Depends(RoleGuard(Role.labeler))]
+SupervisorOnly = Annotated[Principal, Depends(RoleGuard(Role.supervisor))]
+Staff = Annotated[Principal, Depends(RoleGuard(Role.supervisor, Role.labeler))]

@@ -1,0 +1,202 @@
+"""The ``dfactory`` command line: one entry point for every process and admin task."""
+
+from __future__ import annotations
+
+import getpass
+import json
+from collections.abc import Callable
+from typing import Annotated
+
+import typer
+
+from backend.preflight import PreflightError, check_database, check_port, check_redis, load_settings
+
+app = typer.Typer(
+    help="dfactory: backend of a robot data factory.", no_args_is_help=True, add_completion=False
+)
+user_app = typer.Typer(help="Manage user accounts.", no_args_is_help=True)
+app.add_typer(user_app, name="user")
+
+
+def _fail(exc: PreflightError) -> None:
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(2)
+
+
+@app.command()
+def up() -> None:
+    """Start the whole stack on this machine (Redis, API, worker, fleet) and supervise it."""
+    from backend.stack import run_stack
+
+    try:
+        settings = load_settings()
+    except PreflightError as exc:
+        _fail(exc)
+    raise typer.Exit(run_stack(settings))
+
+
+@app.command()
+def api(
+    host: Annotated[str | None, typer.Option(help="bind address (default DFACTORY_HOST)")] = None,
+    port: Annotated[int | None, typer.Option(help="port (default DFACTORY_PORT)")] = None,
+) -> None:
+    """Run the API server (uvicorn)."""
+    import uvicorn
+
+    from backend.app import create_app
+
+    try:
+        settings = load_settings()
+        bind_host, bind_port = host or settings.host, port or settings.port
+        check_port(bind_host, bind_port)
+        check_redis(settings.require_redis_url())
+        check_database(settings)
+    except PreflightError as exc:
+        _fail(exc)
+    uvicorn.run(create_app(settings), host=bind_host, port=bind_port, log_level="warning")
+
+
+@app.command()
+def worker(
+    concurrency: Annotated[int | None, typer.Option(help="worker processes")] = None,
+) -> None:
+    """Run a Celery worker for jobs (velocity normalization, rewards, training, export)."""
+    try:
+        settings = load_settings()
+        check_redis(settings.require_redis_url())
+    except PreflightError as exc:
+        _fail(exc)
+    from workers.celery_app import app as celery_app
+
+    celery_app.worker_main(
+        [
+            "worker",
+            "--loglevel=warning",
+            f"--concurrency={concurrency or settings.worker_concurrency}",
+            "--queues=dfactory",
+            "--hostname=dfactory@%h",
+            "--without-gossip",
+            "--without-mingle",
+        ]
+    )
+
+
+@app.command()
+def fleet(
+    robots: Annotated[int | None, typer.Option(help="robots in this shard")] = None,
+    shard: Annotated[int, typer.Option(help="shard number, unique across the fleet")] = 0,
+    speed: Annotated[float, typer.Option(help="sim seconds per wall second")] = 1.0,
+) -> None:
+    """Run one fleet shard: K simulated robots stepped on a fixed clock."""
+    from sim_fleet.shard import run_shard
+
+    try:
+        settings = load_settings()
+        check_redis(settings.require_redis_url())
+    except PreflightError as exc:
+        _fail(exc)
+    n_robots = settings.fleet_robots if robots is None else robots
+    raise typer.Exit(run_shard(settings, n_robots=n_robots, shard=shard, speed=speed))
+
+
+@app.command("fleet-check")
+def fleet_check(
+    shard: Annotated[int, typer.Option(help="shard number")] = 0,
+) -> None:
+    """Exit 0 if the shard's robots have a fresh heartbeat (a container health check)."""
+    import time
+
+    from backend.kit.redis import connect
+    from sim_fleet import bus
+
+    try:
+        settings = load_settings()
+        check_redis(settings.require_redis_url())
+    except PreflightError as exc:
+        _fail(exc)
+    client = connect(settings.require_redis_url())
+    entries = [e for e in bus.decode_registry(client.hgetall(bus.ROBOTS_KEY)) if e.shard == shard]
+    online = [e for e in entries if e.online(time.time(), settings.heartbeat_timeout_s)]
+    typer.echo(f"shard {shard}: {len(online)} of {len(entries)} robots online")
+    raise typer.Exit(0 if online else 1)
+
+
+@app.command()
+def migrate(
+    revision: Annotated[str, typer.Argument(help="target revision")] = "head",
+) -> None:
+    """Apply database migrations (the only way the schema changes)."""
+    from backend import migrate as migrations
+
+    try:
+        settings = load_settings()
+        check_database(settings)
+    except PreflightError as exc:
+        _fail(exc)
+    migrations.upgrade(settings.database_url, revision)
+    typer.echo(f"database at {revision}")
+
+
+@user_app.command("create")
+def user_create(
+    username: str,
+    role: Annotated[list[str], typer.Option("--role", help="tutor, labeler, supervisor, admin")],
+    password: Annotated[str | None, typer.Option(help="prompted when omitted")] = None,
+) -> None:
+    """Create a user with one or more roles."""
+    from backend.auth import service
+    from backend.db import make_engine, make_session_factory, session_scope
+    from backend.kit.errors import DFactoryError
+
+    try:
+        settings = load_settings()
+        check_database(settings)
+    except PreflightError as exc:
+        _fail(exc)
+    secret = password or getpass.getpass("password: ")
+    if len(secret) < 8:
+        typer.echo("error: password must be at least 8 characters", err=True)
+        raise typer.Exit(2)
+    engine = make_engine(settings.database_url)
+    try:
+        for db in session_scope(make_session_factory(engine)):
+            user = service.create_user(db, username=username, password=secret, roles=role)
+            typer.echo(f"created user {user.username} (id {user.id}) with roles {user.roles}")
+    except DFactoryError as exc:
+        typer.echo(f"error: {exc.message} {exc.detail or ''}".rstrip(), err=True)
+        raise typer.Exit(2) from None
+    finally:
+        engine.dispose()
+
+
+@app.command()
+def info() -> None:
+    """Show the configuration in force and whether each dependency answers."""
+    from backend import __version__
+
+    try:
+        settings = load_settings()
+    except PreflightError as exc:
+        _fail(exc)
+    shown = settings.model_dump(mode="json")
+    shown["secret_key"] = "***"
+    checks: dict[str, str] = {}
+    probes: tuple[tuple[str, Callable[[], None]], ...] = (
+        ("database", lambda: check_database(settings)),
+        ("redis", lambda: check_redis(settings.require_redis_url())),
+    )
+    for name, probe in probes:
+        try:
+            probe()
+            checks[name] = "ok"
+        except PreflightError as exc:
+            checks[name] = str(exc)
+    typer.echo(json.dumps({"version": __version__, "settings": shown, "checks": checks}, indent=2))
+
+
+def main() -> None:
+    app(prog_name="dfactory")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Recorded episodes: registry, search and download."""

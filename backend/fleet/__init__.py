@@ -1,0 +1,1 @@
+"""Robots, the task catalog and the live fleet registry."""

@@ -1,0 +1,1 @@
+"""Liveness of every component: database, Redis, fleet shards, workers."""

@@ -1,0 +1,17 @@
+"""Health report bodies."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel
+
+
+class ComponentHealth(BaseModel):
+    status: Literal["ok", "failing"]
+    detail: Any = None
+
+
+class HealthReport(BaseModel):
+    status: Literal["ok", "degraded"]
+    components: dict[str, ComponentHealth]

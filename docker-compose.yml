@@ -1,0 +1,108 @@
+# Production-shaped dfactory: PostgreSQL, Redis, the API, a Celery worker and two fleet shards.
+# Set DFACTORY_SECRET_KEY and POSTGRES_PASSWORD in the environment or an .env file first.
+x-dfactory-env: &dfactory-env
+  DFACTORY_ENVIRONMENT: production
+  DFACTORY_DATABASE_URL: postgresql+psycopg://dfactory:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/dfactory
+  DFACTORY_REDIS_URL: redis://redis:6379/0
+  DFACTORY_STORAGE_DIR: /data
+  DFACTORY_SECRET_KEY: ${DFACTORY_SECRET_KEY:?set DFACTORY_SECRET_KEY}
+  DFACTORY_FLEET_ROBOTS: "50"
+  MUJOCO_GL: egl
+
+services:
+  postgres:
+    image: postgres:16
+    environment:
+      POSTGRES_USER: dfactory
+      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}
+      POSTGRES_DB: dfactory
+    volumes:
+      - postgres-data:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U dfactory -d dfactory"]
+      interval: 5s
+      timeout: 3s
+      retries: 20
+
+  redis:
+    image: redis:7
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec"]
+    volumes:
+      - redis-data:/data
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      timeout: 3s
+      retries: 20
+
+  migrate:
+    build: .
+    command: ["migrate"]
+    environment: *dfactory-env
+    depends_on:
+      postgres: { condition: service_healthy }
+
+  api:
+    build: .
+    command: ["api", "--host", "0.0.0.0", "--port", "8000"]
+    environment: *dfactory-env
+    ports:
+      - "8000:8000"
+    volumes:
+      - episodes:/data
+    depends_on:
+      migrate: { condition: service_completed_successfully }
+      redis: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "curl", "-fsS", "http://localhost:8000/api/health"]
+      interval: 10s
+      timeout: 5s
+      retries: 12
+
+  worker:
+    build: .
+    command: ["worker", "--concurrency", "2"]
+    environment: *dfactory-env
+    volumes:
+      - episodes:/data
+    depends_on:
+      migrate: { condition: service_completed_successfully }
+      redis: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD-SHELL", "celery -A workers.celery_app inspect ping -d dfactory@$$HOSTNAME -t 5"]
+      interval: 30s
+      timeout: 10s
+      retries: 3
+
+  fleet-0:
+    build: .
+    command: ["fleet", "--robots", "50", "--shard", "0"]
+    environment: *dfactory-env
+    volumes:
+      - episodes:/data
+    depends_on:
+      redis: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "dfactory", "fleet-check", "--shard", "0"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+
+  fleet-1:
+    build: .
+    command: ["fleet", "--robots", "50", "--shard", "1"]
+    environment: *dfactory-env
+    volumes:
+      - episodes:/data
+    depends_on:
+      redis: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "dfactory", "fleet-check", "--shard", "1"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+
+volumes:
+  postgres-data:
+  redis-data:
+  episodes:

@@ -1,0 +1,1 @@
+"""Headless simulated Sonny robots: model, control, tasks, fleet shard and episode recorder."""

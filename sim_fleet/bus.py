@@ -1,0 +1,132 @@
+"""The fleet bus: Redis key names and message codecs shared by shards, API and workers.
+
+| key                   | kind                 | semantics                                   |
+| --------------------- | -------------------- | ------------------------------------------- |
+| ``fleet:robots``      | hash id → JSON       | registry; heartbeat older than 3 s = offline |
+| ``fleet:shards``      | hash shard → JSON    | shard registry (pid, robots, heartbeat)      |
+| ``robot:{id}:cmd``    | pub/sub, msgpack     | teleop/policy commands, latest wins          |
+| ``robot:{id}:state``  | pub/sub, msgpack     | robot state, latest wins, carries last seq   |
+| ``robot:{id}:control``| stream               | reliable control-plane requests              |
+| ``fleet:events``      | stream, group ``api``| episode_started/finished, fault, needs_help  |
+
+Latest-wins traffic is pub/sub (a late message is worthless); anything whose loss would
+lose data goes through a stream and is acknowledged after its effect is committed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import orjson
+
+ROBOTS_KEY = "fleet:robots"
+SHARDS_KEY = "fleet:shards"
+EVENTS_STREAM = "fleet:events"
+EVENTS_GROUP = "api"
+# Bounded so a long-running fleet cannot fill Redis; far above any consumer's lag.
+EVENTS_MAXLEN = 100_000
+CONTROL_MAXLEN = 1_000
+HEARTBEAT_TIMEOUT_S = 3.0
+
+ROBOT_STATES = ("idle", "resetting", "teleop", "policy", "hold", "fault")
+EVENT_KINDS = ("episode_started", "episode_finished", "episode_recovered", "fault", "needs_help")
+CONTROL_KINDS = (
+    "assign",
+    "release",
+    "start_episode",
+    "stop_episode",
+    "reset",
+    "load_policy",
+    "hold",
+)
+
+
+def robot_id(shard: int, index: int) -> str:
+    """Fleet-unique robot id: shard number and index within the shard, e.g. ``s00-r007``."""
+    return f"s{shard:02d}-r{index:03d}"
+
+
+def cmd_channel(rid: str) -> str:
+    return f"robot:{rid}:cmd"
+
+
+def state_channel(rid: str) -> str:
+    return f"robot:{rid}:state"
+
+
+def control_stream(rid: str) -> str:
+    return f"robot:{rid}:control"
+
+
+def pack(message: dict[str, Any]) -> bytes:
+    return msgpack.packb(message, use_bin_type=True)  # type: ignore[no-any-return]
+
+
+def unpack(payload: bytes) -> dict[str, Any]:
+    value = msgpack.unpackb(payload, raw=False)
+    if not isinstance(value, dict):
+        raise ValueError("bus message is not a map")
+    return value
+
+
+@dataclass(frozen=True)
+class RegistryEntry:
+    """One robot as the registry shows it."""
+
+    robot_id: str
+    shard: int
+    state: str
+    task: str | None
+    heartbeat_at: float
+    extra: dict[str, Any]
+
+    def online(self, now_s: float | None = None, timeout_s: float = HEARTBEAT_TIMEOUT_S) -> bool:
+        return (now_s if now_s is not None else time.time()) - self.heartbeat_at <= timeout_s
+
+
+def encode_registry_entry(shard: int, state: str, task: str | None, **extra: Any) -> bytes:
+    return orjson.dumps(
+        {"shard": shard, "state": state, "task": task, "heartbeat_at": time.time(), **extra}
+    )
+
+
+def decode_registry(raw: Mapping[Any, Any]) -> list[RegistryEntry]:
+    """Parse ``HGETALL fleet:robots`` (bytes keys and values, as redis-py returns them)."""
+    entries = []
+    for key, value in raw.items():
+        data = orjson.loads(value)
+        entries.append(
+            RegistryEntry(
+                robot_id=key.decode() if isinstance(key, bytes) else str(key),
+                shard=int(data.pop("shard", 0)),
+                state=str(data.pop("state", "fault")),
+                task=data.pop("task", None),
+                heartbeat_at=float(data.pop("heartbeat_at", 0.0)),
+                extra=data,
+            )
+        )
+    return sorted(entries, key=lambda e: e.robot_id)
+
+
+def encode_event(kind: str, **fields: Any) -> dict[str, bytes]:
+    """A ``fleet:events`` entry: the kind plus a JSON body (streams hold flat string maps)."""
+    if kind not in EVENT_KINDS:
+        raise ValueError(f"unknown event kind {kind!r}; expected one of {EVENT_KINDS}")
+    return {"kind": kind.encode(), "body": orjson.dumps(fields)}
+
+
+def decode_event(fields: dict[bytes, bytes]) -> tuple[str, dict[str, Any]]:
+    return fields[b"kind"].decode(), orjson.loads(fields[b"body"])
+
+
+def encode_control(kind: str, **fields: Any) -> dict[str, bytes]:
+    if kind not in CONTROL_KINDS:
+        raise ValueError(f"unknown control kind {kind!r}; expected one of {CONTROL_KINDS}")
+    return {"kind": kind.encode(), "body": orjson.dumps(fields)}
+
+
+decode_control = decode_event

@@ -1,0 +1,122 @@
+"""Robot commands and their validation before they reach the physics.
+
+A command sets, for both arms at once, any of: end-effector pose targets, gripper openings,
+or joint targets (the policy mode). `parse_command` turns an untrusted mapping (decoded JSON or
+msgpack) into a checked `RobotCommand` or raises `InvalidCommandError` with the reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+COMMAND_FIELDS = {
+    "pos": (2, 3),
+    "quat": (2, 4),
+    "gripper": (2,),
+    "joints": (2, 6),
+    "active": (2,),
+}
+
+
+class InvalidCommandError(ValueError):
+    """A command was refused before reaching the robot.
+
+    Attributes:
+        reason: a human-readable explanation that names the offending field.
+    """
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True, slots=True)
+class RobotCommand:
+    """A validated command for one robot; None leaves that part of the command unchanged.
+
+    Attributes:
+        pos: (2, 3) end-effector target positions in [m], world frame (left, right arm).
+        quat: (2, 4) end-effector target orientations, unit quaternions (w, x, y, z).
+        gripper: (2,) gripper opening commands in [0, 1]: 0 closes with full force, 1 opens.
+        joints: (2, 6) joint targets in [rad]; puts the arms in joint mode (exclusive with pos
+            and quat).
+        active: (2,) which arms the pose or joint part applies to; an inactive arm keeps its
+            previous target. Grippers are always set when `gripper` is given.
+    """
+
+    pos: np.ndarray | None = None
+    quat: np.ndarray | None = None
+    gripper: np.ndarray | None = None
+    joints: np.ndarray | None = None
+    active: np.ndarray | None = None
+
+
+def _as_array(name: str, value: Any) -> np.ndarray:
+    shape = COMMAND_FIELDS[name]
+    dtype = bool if name == "active" else float
+    try:
+        array = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise InvalidCommandError(f"{name}: expected numbers of shape {shape}") from exc
+    if array.shape != shape:
+        raise InvalidCommandError(f"{name}: expected shape {shape}, got {array.shape}")
+    if dtype is float and not np.all(np.isfinite(array)):
+        raise InvalidCommandError(f"{name}: contains a non-finite number (NaN or inf)")
+    return array
+
+
+def validate_command(command: RobotCommand) -> RobotCommand:
+    """Check shapes, finiteness and ranges of a command and normalize its quaternions.
+
+    Raises:
+        InvalidCommandError: with the reason when the command is refused.
+    """
+    fields = {
+        name: getattr(command, name)
+        for name in COMMAND_FIELDS
+        if getattr(command, name) is not None
+    }
+    return parse_command(fields)
+
+
+def parse_command(payload: Mapping[str, Any]) -> RobotCommand:
+    """Validate an untrusted command mapping.
+
+    Args:
+        payload: mapping with any of the keys pos (2, 3), quat (2, 4), gripper (2,),
+            joints (2, 6), active (2,); values are nested sequences or arrays.
+
+    Returns:
+        The validated command, quaternions normalized to unit length.
+
+    Raises:
+        InvalidCommandError: on an unknown key, a wrong shape, a non-finite number, a zero
+            quaternion, a gripper value outside [0, 1], joints mixed with a pose target, or an
+            empty command.
+    """
+    if not isinstance(payload, Mapping):
+        raise InvalidCommandError("command must be a mapping")
+    unknown = sorted(set(payload) - set(COMMAND_FIELDS))
+    if unknown:
+        raise InvalidCommandError(
+            f"unknown field(s) {unknown}; valid fields are {sorted(COMMAND_FIELDS)}"
+        )
+    fields = {name: _as_array(name, value) for name, value in payload.items()}
+    if not fields.keys() - {"active"}:
+        raise InvalidCommandError("empty command: give at least one of pos, quat, gripper, joints")
+    if "joints" in fields and ("pos" in fields or "quat" in fields):
+        raise InvalidCommandError("joints cannot be combined with pos or quat")
+    if "quat" in fields:
+        norm = np.linalg.norm(fields["quat"], axis=-1, keepdims=True)
+        if np.any(norm < 1e-6):
+            raise InvalidCommandError("quat: a quaternion has zero length")
+        fields["quat"] = fields["quat"] / norm
+    if "gripper" in fields:
+        gripper = fields["gripper"]
+        if np.any((gripper < 0.0) | (gripper > 1.0)):
+            raise InvalidCommandError(f"gripper: values must lie in [0, 1], got {gripper}")
+    return RobotCommand(**fields)

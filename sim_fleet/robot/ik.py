@@ -1,0 +1,207 @@
+"""Damped-least-squares inverse kinematics over arrays, with no simulator calls.
+
+Every function accepts any number of leading batch dimensions (for example (K, 2) for K robots
+with two arms each), so a fleet shard solves all arms with one set of numpy calls. Positions
+are in [m] and the world frame, angles in [rad], quaternions (w, x, y, z). The Jacobians come
+from MuJoCo (`mj_jacSite`): rows 0-2 linear velocity [m/rad], rows 3-5 angular velocity.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_EPS = 1e-12
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b of (..., 4) quaternions."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conjugate(q: np.ndarray) -> np.ndarray:
+    """Conjugate (the inverse of a unit quaternion) of (..., 4) quaternions."""
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    """(..., 4) unit quaternions with w >= 0 (one of the two equivalent signs)."""
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), _EPS)
+    return np.where(q[..., :1] < 0.0, -q, q)
+
+
+def mat_to_quat(mat: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices to (..., 4) unit quaternions with w >= 0."""
+    m00, m11, m22 = mat[..., 0, 0], mat[..., 1, 1], mat[..., 2, 2]
+    w = 0.5 * np.sqrt(np.maximum(0.0, 1.0 + m00 + m11 + m22))
+    x = 0.5 * np.sqrt(np.maximum(0.0, 1.0 + m00 - m11 - m22))
+    y = 0.5 * np.sqrt(np.maximum(0.0, 1.0 - m00 + m11 - m22))
+    z = 0.5 * np.sqrt(np.maximum(0.0, 1.0 - m00 - m11 + m22))
+    x = np.copysign(x, mat[..., 2, 1] - mat[..., 1, 2])
+    y = np.copysign(y, mat[..., 0, 2] - mat[..., 2, 0])
+    z = np.copysign(z, mat[..., 1, 0] - mat[..., 0, 1])
+    return quat_normalize(np.stack([w, x, y, z], axis=-1))
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """(..., 4) unit quaternions to (..., 3, 3) rotation matrices."""
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
+    """(..., 4) unit quaternions to (..., 3) rotation vectors (axis times angle in [rad]),
+    taking the shorter of the two equivalent rotations."""
+    q = quat_normalize(q)
+    v = q[..., 1:]
+    sin_half = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(sin_half, q[..., :1])
+    # Near zero angle the axis is ill-defined; angle / sin(angle/2) tends to 2.
+    scale = np.where(sin_half > 1e-9, angle / np.maximum(sin_half, _EPS), 2.0)
+    return v * scale
+
+
+def rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
+    """(..., 3) rotation vectors in [rad] to (..., 4) unit quaternions."""
+    angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
+    axis = rotvec / np.maximum(angle, _EPS)
+    return np.concatenate([np.cos(angle / 2), axis * np.sin(angle / 2)], axis=-1)
+
+
+def orientation_error(target_quat: np.ndarray, current_quat: np.ndarray) -> np.ndarray:
+    """Rotation vector that turns the current orientation into the target one.
+
+    Args:
+        target_quat: (..., 4) target orientations.
+        current_quat: (..., 4) current orientations.
+
+    Returns:
+        (..., 3) rotation vector in [rad], world frame: target = exp(err) * current.
+    """
+    return quat_to_rotvec(quat_multiply(target_quat, quat_conjugate(current_quat)))
+
+
+def pose_error(
+    target_pos: np.ndarray,
+    target_quat: np.ndarray,
+    current_pos: np.ndarray,
+    current_quat: np.ndarray,
+) -> np.ndarray:
+    """(..., 6) task-space error: position error in [m] then orientation error in [rad]."""
+    return np.concatenate(
+        [target_pos - current_pos, orientation_error(target_quat, current_quat)], axis=-1
+    )
+
+
+def dls_step(jac: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
+    """Damped least squares: dq = J^T (J J^T + λ² I)^-1 e.
+
+    Args:
+        jac: (..., 6, n) task Jacobian.
+        err: (..., 6) task-space error ([m] and [rad]).
+        damping: λ; larger values trade accuracy near singularities for smaller steps.
+
+    Returns:
+        (..., n) joint step in [rad].
+    """
+    jjt = jac @ np.swapaxes(jac, -1, -2)
+    jjt += (damping**2) * np.eye(jac.shape[-2])
+    y = np.linalg.solve(jjt, err[..., None])
+    return (np.swapaxes(jac, -1, -2) @ y)[..., 0]
+
+
+def limit_joint_step(dq: np.ndarray, max_step: np.ndarray) -> np.ndarray:
+    """Scale each joint step uniformly so that no joint exceeds its limit.
+
+    Uniform scaling keeps the direction of the end-effector motion, unlike clipping joints
+    one by one.
+
+    Args:
+        dq: (..., n) joint steps in [rad].
+        max_step: (..., n) largest allowed magnitude per joint in [rad] (broadcastable).
+
+    Returns:
+        (..., n) the scaled steps.
+    """
+    ratio = np.max(np.abs(dq) / max_step, axis=-1, keepdims=True)
+    return dq / np.maximum(ratio, 1.0)
+
+
+def clamp_to_box(pos: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Clamp positions into an axis-aligned box.
+
+    Args:
+        pos: (..., 3) positions in [m].
+        lower: (..., 3) lower corner in [m] (broadcastable).
+        upper: (..., 3) upper corner in [m] (broadcastable).
+
+    Returns:
+        (clamped (..., 3), was_clamped (...,) bool).
+    """
+    clamped = np.clip(pos, lower, upper)
+    return clamped, np.any(clamped != pos, axis=-1)
+
+
+def ik_joint_update(
+    q_cmd: np.ndarray,
+    q_meas: np.ndarray,
+    jac: np.ndarray,
+    ee_pos: np.ndarray,
+    ee_quat: np.ndarray,
+    target_pos: np.ndarray,
+    target_quat: np.ndarray,
+    joint_lower: np.ndarray,
+    joint_upper: np.ndarray,
+    max_step: np.ndarray,
+    damping: float = 0.03,
+    iterations: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One control tick of IK: move the commanded joints toward the pose target.
+
+    The pose at the commanded joints is predicted from the measured pose with the Jacobian,
+    x(q_cmd) ≈ x(q_meas) + J (q_cmd - q_meas), so no extra forward kinematics is needed and a
+    servo lagging behind its command does not make the command run away.
+
+    Args:
+        q_cmd: (..., n) joint command from the previous tick in [rad].
+        q_meas: (..., n) measured joint angles in [rad] at which jac and ee_* were taken.
+        jac: (..., 6, n) Jacobian at q_meas.
+        ee_pos: (..., 3) measured end-effector position in [m].
+        ee_quat: (..., 4) measured end-effector orientation.
+        target_pos: (..., 3) target position in [m].
+        target_quat: (..., 4) target orientation.
+        joint_lower: (..., n) lower joint limits in [rad].
+        joint_upper: (..., n) upper joint limits in [rad].
+        max_step: (..., n) largest joint change per tick in [rad] (velocity limit × period).
+        damping: DLS damping λ.
+        iterations: Gauss-Newton iterations on the linearized model.
+
+    Returns:
+        (new q_cmd (..., n) in [rad], predicted residual error (..., 6)).
+    """
+    base_err = pose_error(target_pos, target_quat, ee_pos, ee_quat)
+    q_new = q_cmd
+    for _ in range(iterations):
+        err = base_err - (jac @ (q_new - q_meas)[..., None])[..., 0]
+        q_trial = q_new + dls_step(jac, err, damping)
+        # The velocity limit bounds the whole tick's change, however many iterations ran.
+        q_new = q_cmd + limit_joint_step(q_trial - q_cmd, max_step)
+        q_new = np.clip(q_new, joint_lower, joint_upper)
+    residual = base_err - (jac @ (q_new - q_meas)[..., None])[..., 0]
+    return q_new, residual

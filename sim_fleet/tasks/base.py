@@ -1,0 +1,204 @@
+"""What a task is: its description, seeded layout, subtask detection and success predicate.
+
+Detection reads only a `RobotFrame` (object poses, grasp points, gripper openings), so it
+works the same in the shard, on a recorded episode, or in a bot tutor that sees frames over
+the bus. `TaskProgress` latches subtask completions over an episode.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import ClassVar
+
+import numpy as np
+
+from sim_fleet.frames import ARMS, RobotFrame
+from sim_fleet.robot import workcell
+from sim_fleet.robot.model import FINGER_TRAVEL_M
+
+Placement = tuple[tuple[float, float, float], tuple[float, float, float, float]]
+
+# An object this far forward of the robot is on the workcell, not parked behind it.
+_IN_PLAY_MIN_X = 0.1
+
+
+def yaw_quat(yaw_rad: float) -> tuple[float, float, float, float]:
+    """Upright orientation turned by yaw_rad about the world z axis (w, x, y, z)."""
+    return (float(np.cos(yaw_rad / 2)), 0.0, 0.0, float(np.sin(yaw_rad / 2)))
+
+
+def rest_height(name: str) -> float:
+    """Height in [m] of an object's centre when it stands upright on the table."""
+    return workcell.TABLE_TOP_Z + workcell.OBJECTS_BY_NAME[name].half_height_m
+
+
+def sample_layout(
+    rng: np.random.Generator,
+    names: tuple[str, ...],
+    lower_xy: tuple[float, float],
+    upper_xy: tuple[float, float],
+    min_distance_m: float,
+    max_yaw_rad: float = 0.6,
+) -> dict[str, Placement]:
+    """Place objects upright on the table at random, at least min_distance_m apart.
+
+    Args:
+        rng: random generator (seeded by the caller).
+        names: objects to place.
+        lower_xy: (2,) lower corner of the region in [m].
+        upper_xy: (2,) upper corner of the region in [m].
+        min_distance_m: smallest centre-to-centre distance in [m].
+        max_yaw_rad: yaw is drawn from [-max_yaw_rad, max_yaw_rad].
+
+    Raises:
+        RuntimeError: when the objects do not fit in the region.
+    """
+    placed: list[np.ndarray] = []
+    for _ in range(1000):
+        candidate = rng.uniform(lower_xy, upper_xy)
+        if all(np.linalg.norm(candidate - other) >= min_distance_m for other in placed):
+            placed.append(candidate)
+            if len(placed) == len(names):
+                break
+    else:
+        raise RuntimeError(f"could not place {names} {min_distance_m} m apart")
+    yaws = rng.uniform(-max_yaw_rad, max_yaw_rad, size=len(names))
+    return {
+        name: ((float(xy[0]), float(xy[1]), rest_height(name)), yaw_quat(yaw))
+        for name, xy, yaw in zip(names, placed, yaws, strict=True)
+    }
+
+
+class Scene:
+    """Geometric predicates over one frame.
+
+    Args:
+        frame: the robot state.
+        object_names: names of the rows of frame.object_pos.
+    """
+
+    def __init__(self, frame: RobotFrame, object_names: tuple[str, ...]) -> None:
+        self.frame = frame
+        self._index = {name: i for i, name in enumerate(object_names)}
+
+    def pos(self, name: str) -> np.ndarray:
+        """(3,) position of object `name` in [m]."""
+        return self.frame.object_pos[self._index[name]]
+
+    def quat(self, name: str) -> np.ndarray:
+        """(4,) orientation of object `name`."""
+        return self.frame.object_quat[self._index[name]]
+
+    def in_play(self, name: str) -> bool:
+        """Whether the object is out on the workcell rather than parked."""
+        return bool(self.pos(name)[0] > _IN_PLAY_MIN_X)
+
+    def held_by(self, name: str, arm: str) -> bool:
+        """Whether the arm's jaw is closed on the object.
+
+        The object must sit near the grasp point and the jaw gap must match one of the
+        object's horizontal widths, so an empty closed gripper or an open one do not count.
+        """
+        obj = workcell.OBJECTS_BY_NAME[name]
+        a = ARMS.index(arm)
+        reach_m = max(obj.half_size) + 0.015
+        if np.linalg.norm(self.pos(name) - self.frame.ee_pos[a]) > reach_m:
+            return False
+        gap_m = 2.0 * FINGER_TRAVEL_M * self.frame.gripper[a]
+        widest = 2.0 * max(obj.half_size[0], obj.half_size[1])
+        return obj.grasp_width_m - 0.012 < gap_m < widest + 0.008
+
+    def held(self, name: str) -> bool:
+        """Whether either gripper holds the object."""
+        return any(self.held_by(name, arm) for arm in ARMS)
+
+    def lifted(self, name: str, height_m: float = 0.03) -> bool:
+        """Whether the object is at least height_m above its resting height on the table."""
+        return bool(self.pos(name)[2] > rest_height(name) + height_m)
+
+    def inside(self, name: str, container: workcell.Container) -> bool:
+        """Whether the object's centre is inside the container, below its rim."""
+        return bool(container.contains(self.pos(name)))
+
+
+class Task(ABC):
+    """A task definition.
+
+    Class attributes:
+        name: registry key.
+        title: short human title.
+        instructions: what the tutor is asked to do.
+        subtasks: ordered subtask names.
+        nominal_duration_s: typical duration of a good demonstration in [s].
+        arms: arms the task uses.
+        objects: objects the task may place on the workcell.
+        ordered: whether subtasks must complete in order.
+    """
+
+    name: ClassVar[str]
+    title: ClassVar[str]
+    instructions: ClassVar[str]
+    subtasks: ClassVar[tuple[str, ...]]
+    nominal_duration_s: ClassVar[float]
+    arms: ClassVar[tuple[str, ...]]
+    objects: ClassVar[tuple[str, ...]]
+    ordered: ClassVar[bool] = True
+
+    @abstractmethod
+    def layout(self, rng: np.random.Generator) -> dict[str, Placement]:
+        """Object placements for a reset: name -> ((x, y, z) in [m], quat (w, x, y, z))."""
+
+    @abstractmethod
+    def subtask_conditions(self, scene: Scene) -> np.ndarray:
+        """(n_subtasks,) bool: which subtask conditions hold in this frame."""
+
+    @abstractmethod
+    def is_success(self, scene: Scene) -> bool:
+        """Whether the task is accomplished in this frame."""
+
+    def objects_in_play(self, scene: Scene) -> tuple[str, ...]:
+        """The task's objects that are out on the workcell, in task order."""
+        return tuple(name for name in self.objects if scene.in_play(name))
+
+    def describe(self) -> dict[str, object]:
+        """Plain-data description (for the task table and the tutor UI)."""
+        return {
+            "name": self.name,
+            "title": self.title,
+            "instructions": self.instructions,
+            "subtasks": list(self.subtasks),
+            "nominal_duration_s": self.nominal_duration_s,
+            "arms": list(self.arms),
+        }
+
+
+class TaskProgress:
+    """Latches a task's subtask completions over one episode.
+
+    Args:
+        task: the task.
+        object_names: names of the rows of RobotFrame.object_pos.
+    """
+
+    def __init__(self, task: Task, object_names: tuple[str, ...]) -> None:
+        self.task = task
+        self.object_names = object_names
+        self.done = np.zeros(len(task.subtasks), dtype=bool)
+        self.completed: list[tuple[str, float]] = []
+        self.success = False
+
+    def update(self, frame: RobotFrame) -> list[str]:
+        """Feed one frame; returns the subtasks that completed in it, in order."""
+        scene = Scene(frame, self.object_names)
+        holds = self.task.subtask_conditions(scene)
+        newly: list[str] = []
+        for k, name in enumerate(self.task.subtasks):
+            if self.done[k] or not holds[k]:
+                continue
+            if self.task.ordered and k > 0 and not self.done[k - 1]:
+                break
+            self.done[k] = True
+            self.completed.append((name, frame.t_s))
+            newly.append(name)
+        self.success = self.task.is_success(scene)
+        return newly

@@ -1,0 +1,370 @@
+"""K simulated Sonny robots sharing one MjModel, stepped together at the control rate.
+
+`World` owns the model, one MjData per robot and the batched `FleetController`. A control tick
+(`step`) runs IK for every arm in one batch, writes the servo commands and advances each robot
+by one control period of physics substeps. Between ticks each MjData is kept with its position
+stage computed (`mj_step1`), so poses and Jacobians read at a tick boundary match `qpos`.
+
+Commands from outside go through `apply_command`, which validates them first (see
+`sim_fleet.robot.commands`). Pure simulation: no I/O besides compiling the model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from sim_fleet.frames import ARMS, RobotFrame
+from sim_fleet.robot import ik, model, workcell
+from sim_fleet.robot.commands import RobotCommand, parse_command, validate_command
+from sim_fleet.robot.controller import ControllerConfig, FleetController
+from sim_fleet.tasks import Task, get_task
+
+_UP = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def _arm_index(arm: int | str) -> int:
+    if isinstance(arm, str):
+        if arm not in ARMS:
+            raise ValueError(f"unknown arm {arm!r}; valid arms are {list(ARMS)}")
+        return ARMS.index(arm)
+    if arm not in (0, 1):
+        raise ValueError(f"arm index must be 0 (left) or 1 (right), got {arm}")
+    return arm
+
+
+class _RobotViews:
+    """Numpy views into one MjData that the per-tick copy reads, made once."""
+
+    def __init__(self, d: mujoco.MjData, n_robot_dofs: int, sites: slice, jac: np.ndarray) -> None:
+        self.qpos = d.qpos
+        self.qvel_robot = d.qvel[:n_robot_dofs]
+        self.site_xpos = d.site_xpos[sites]
+        self.site_xmat = d.site_xmat[sites]
+        # jac is (2, 6, nv); mj_jacSite writes the linear and angular rows in place.
+        self.jacobians = [(jac[a, :3], jac[a, 3:]) for a in range(2)]
+
+
+class World:
+    """K robots in one shared model.
+
+    Args:
+        n_robots: number of robots K.
+        control_hz: control rate in [Hz]; the physics timestep must divide its period.
+        config: controller settings (its control_hz is replaced by `control_hz`).
+        timestep_s: physics timestep in [s].
+
+    Attributes:
+        model: the shared MjModel.
+        datas: one MjData per robot.
+        controller: the batched control state.
+        joint_names: names of the robot joints in RobotFrame.qpos order.
+        object_names: names of the graspable objects in RobotFrame.object_pos order.
+        substeps: physics steps per control tick.
+    """
+
+    def __init__(
+        self,
+        n_robots: int,
+        control_hz: float = 50.0,
+        config: ControllerConfig | None = None,
+        timestep_s: float = model.TIMESTEP_S,
+    ) -> None:
+        if n_robots < 1:
+            raise ValueError(f"n_robots must be at least 1, got {n_robots}")
+        period_s = 1.0 / control_hz
+        self.substeps = round(period_s / timestep_s)
+        if self.substeps < 1 or abs(self.substeps * timestep_s - period_s) > 1e-9:
+            raise ValueError(
+                f"control period {period_s} s is not a whole number of {timestep_s} s steps"
+            )
+        base = config or ControllerConfig()
+        self.config = ControllerConfig(
+            control_hz=control_hz,
+            deadman_s=base.deadman_s,
+            ik_damping=base.ik_damping,
+            ik_iterations=base.ik_iterations,
+            workspace_lower=base.workspace_lower,
+            workspace_upper=base.workspace_upper,
+        )
+        self.n_robots = n_robots
+        self.control_hz = control_hz
+        self.model = model.build_model(timestep_s)
+        self.datas = [mujoco.MjData(self.model) for _ in range(n_robots)]
+        self.controller = FleetController(n_robots, self.config)
+        self.joint_names = model.joint_names()
+        self.object_names = workcell.OBJECT_NAMES
+        self.tasks: list[Task | None] = [None] * n_robots
+        self._index_model()
+        k, m = n_robots, self.model
+        # Batch copies of every robot's state, refreshed after each tick.
+        self._time = np.zeros(k)
+        self._qpos = np.zeros((k, m.nq))
+        self._qvel = np.zeros((k, self._n_robot_q))
+        self._ee_pos = np.zeros((k, 2, 3))
+        self._ee_mat = np.zeros((k, 2, 9))
+        self._ee_quat = np.tile(_UP, (k, 2, 1))
+        self._gripper_open = np.ones((k, 2))
+        self._jac_full = np.zeros((k, 2, 6, m.nv))
+        self._ctrl = np.zeros((k, m.nu))
+        self._views = [
+            _RobotViews(d, self._n_robot_q, self._site_slice, self._jac_full[i])
+            for i, d in enumerate(self.datas)
+        ]
+        for i in range(n_robots):
+            self.reset(i)
+
+    def _index_model(self) -> None:
+        m = self.model
+        joint_ids = [m.joint(name).id for name in self.joint_names]
+        self._robot_qadr = np.array([m.jnt_qposadr[j] for j in joint_ids])
+        self._robot_dadr = np.array([m.jnt_dofadr[j] for j in joint_ids])
+        # Robot joints come first in the tree, so their qpos/qvel are contiguous slices.
+        if not np.array_equal(self._robot_qadr, np.arange(len(joint_ids))):
+            raise RuntimeError("robot joints must come first in the model")
+        self._n_robot_q = len(joint_ids)
+        arm_joints = [[m.joint(f"{a}_{j}").id for j in model.ARM_JOINTS] for a in ARMS]
+        self._arm_qadr = np.array([[m.jnt_qposadr[j] for j in arm] for arm in arm_joints])
+        self._arm_dadr = [
+            slice(m.jnt_dofadr[arm[0]], m.jnt_dofadr[arm[0]] + 6) for arm in arm_joints
+        ]
+        finger_joints = [[m.joint(f"{a}_{j}").id for j in model.FINGER_JOINTS] for a in ARMS]
+        self._finger_qadr = np.array([[m.jnt_qposadr[j] for j in arm] for arm in finger_joints])
+        self._arm_act = np.array(
+            [[m.actuator(f"{a}_{j}").id for j in model.ARM_JOINTS] for a in ARMS]
+        )
+        self._gripper_act = np.array([m.actuator(f"{a}_gripper").id for a in ARMS])
+        self._site_ids = np.array([m.site(f"{a}_grasp").id for a in ARMS])
+        if self._site_ids[1] != self._site_ids[0] + 1:
+            raise RuntimeError("the grasp sites must be consecutive, left then right")
+        self._site_slice = slice(int(self._site_ids[0]), int(self._site_ids[0]) + 2)
+        obj_joints = [m.joint(name).id for name in self.object_names]
+        first = m.jnt_qposadr[obj_joints[0]]
+        if not np.array_equal(
+            [m.jnt_qposadr[j] for j in obj_joints], first + 7 * np.arange(len(obj_joints))
+        ):
+            raise RuntimeError("object free joints must be contiguous in qpos")
+        self._obj_qslice = slice(first, first + 7 * len(obj_joints))
+        self._obj_qadr = {
+            name: m.jnt_qposadr[j] for name, j in zip(self.object_names, obj_joints, strict=True)
+        }
+        self._obj_dadr = {
+            name: m.jnt_dofadr[j] for name, j in zip(self.object_names, obj_joints, strict=True)
+        }
+
+    # ------------------------------------------------------------------ reset and scene
+
+    def reset(self, i: int, task: str | Task | None = None, seed: int = 0) -> RobotFrame:
+        """Reset robot i to its home pose with the objects of `task` laid out from `seed`.
+
+        Objects the task does not use are parked on the floor behind the robot. The robot
+        holds its home pose until the first command.
+
+        Args:
+            i: robot index.
+            task: task name or object; None parks every object.
+            seed: seed of the task's layout randomization.
+
+        Returns:
+            The frame at time 0.
+
+        Raises:
+            UnknownTaskError: when `task` names no registered task.
+        """
+        m, d = self.model, self.datas[i]
+        resolved = get_task(task) if isinstance(task, str) else task
+        self.tasks[i] = resolved
+        mujoco.mj_resetData(m, d)
+        home = model.home_arm_qpos()
+        d.qpos[self._arm_qadr] = home
+        d.qpos[self._finger_qadr] = model.FINGER_TRAVEL_M
+        placements = resolved.layout(np.random.default_rng(seed)) if resolved else {}
+        for index, name in enumerate(self.object_names):
+            if name in placements:
+                pos, quat = placements[name]
+            else:
+                pos, quat = workcell.parking_position(index), _UP
+            self._write_object_pose(d, name, pos, quat)
+        self._ctrl[i, self._arm_act] = home
+        self._ctrl[i, self._gripper_act] = self._gripper_ctrl(np.ones(2))
+        d.ctrl[:] = self._ctrl[i]
+        d.time = 0.0
+        mujoco.mj_forward(m, d)
+        self._read_robot(i)
+        self._finish_read()
+        self.controller.reset_robot(i, home, self._ee_pos[i], self._ee_quat[i], np.ones(2))
+        return self.frame(i)
+
+    def _write_object_pose(self, d: mujoco.MjData, name: str, pos: Any, quat: Any) -> None:
+        adr, dadr = self._obj_qadr[name], self._obj_dadr[name]
+        d.qpos[adr : adr + 3] = pos
+        d.qpos[adr + 3 : adr + 7] = np.asarray(quat, dtype=float) / np.linalg.norm(quat)
+        d.qvel[dadr : dadr + 6] = 0.0
+
+    def place_object(
+        self, i: int, name: str, pos: np.ndarray, quat: np.ndarray | None = None
+    ) -> None:
+        """Teleport object `name` of robot i to a pose at rest.
+
+        Args:
+            i: robot index.
+            name: object name (see `object_names`).
+            pos: (3,) position in [m].
+            quat: (4,) orientation; upright when None.
+
+        Raises:
+            ValueError: when `name` is not an object of the model.
+        """
+        if name not in self._obj_qadr:
+            raise ValueError(
+                f"unknown object {name!r}; valid objects are {list(self.object_names)}"
+            )
+        d = self.datas[i]
+        self._write_object_pose(d, name, pos, _UP if quat is None else quat)
+        # Refresh the position stage so the next tick starts from the new pose.
+        mujoco.mj_step1(self.model, d)
+        self._read_robot(i)
+        self._finish_read()
+
+    # ------------------------------------------------------------------ commands
+
+    def apply_command(self, i: int, command: RobotCommand | Mapping[str, Any]) -> None:
+        """Validate a command and hand it to robot i's controller.
+
+        Args:
+            i: robot index.
+            command: a `RobotCommand` or an untrusted mapping (see `parse_command`).
+
+        Raises:
+            InvalidCommandError: when the command is refused; the robot is not affected.
+        """
+        if isinstance(command, RobotCommand):
+            checked = validate_command(command)
+        else:
+            checked = parse_command(command)
+        self.controller.apply(i, checked, self.datas[i].time)
+
+    def set_pose_target(
+        self, i: int, arm: int | str, pos: np.ndarray, quat: np.ndarray | None = None
+    ) -> None:
+        """Set one arm's end-effector target; pos (3,) in [m], quat (4,) (w, x, y, z)."""
+        a = _arm_index(arm)
+        active = np.zeros(2, dtype=bool)
+        active[a] = True
+        full_pos = self.controller.target_pos[i].copy()
+        full_pos[a] = pos
+        full_quat = self.controller.target_quat[i].copy()
+        if quat is not None:
+            full_quat[a] = quat
+        self.apply_command(i, RobotCommand(pos=full_pos, quat=full_quat, active=active))
+
+    def set_gripper(self, i: int, arm: int | str, opening: float) -> None:
+        """Set one arm's gripper opening command in [0, 1] (0 closed, 1 open)."""
+        gripper = self.controller.gripper_cmd[i].copy()
+        gripper[_arm_index(arm)] = opening
+        self.apply_command(i, RobotCommand(gripper=gripper))
+
+    def set_joint_targets(self, i: int, joints: np.ndarray) -> None:
+        """Put both arms of robot i in joint mode; joints (2, 6) in [rad] (clipped to limits)."""
+        self.apply_command(i, RobotCommand(joints=np.asarray(joints, dtype=float)))
+
+    # ------------------------------------------------------------------ stepping
+
+    def step(self) -> None:
+        """Advance every robot by one control period: IK, then the physics substeps."""
+        jac = np.stack([self._jac_full[:, a, :, self._arm_dadr[a]] for a in range(2)], axis=1)
+        q_meas = self._qpos[:, self._arm_qadr]
+        q_cmd = self.controller.update(self._time, q_meas, self._ee_pos, self._ee_quat, jac)
+        self._ctrl[:, self._arm_act] = q_cmd
+        self._ctrl[:, self._gripper_act] = self._gripper_ctrl(self.controller.gripper_cmd)
+        m, substeps = self.model, self.substeps
+        for i, d in enumerate(self.datas):
+            d.ctrl[:] = self._ctrl[i]
+            for _ in range(substeps):
+                mujoco.mj_step2(m, d)
+                mujoco.mj_step1(m, d)
+            self._read_robot(i)
+        self._finish_read()
+
+    @staticmethod
+    def _gripper_ctrl(opening: np.ndarray) -> np.ndarray:
+        """Tendon targets in [m] for gripper opening commands in [0, 1]."""
+        closed = model.GRIPPER_CTRL_CLOSED_M
+        return closed + opening * (model.FINGER_TRAVEL_M - closed)
+
+    def _read_robot(self, i: int) -> None:
+        """Copy robot i's measured state and Jacobians into the batch arrays."""
+        views = self._views[i]
+        self._time[i] = self.datas[i].time
+        self._qpos[i] = views.qpos
+        self._qvel[i] = views.qvel_robot
+        self._ee_pos[i] = views.site_xpos
+        self._ee_mat[i] = views.site_xmat
+        m, d = self.model, self.datas[i]
+        for site, (jacp, jacr) in zip(self._site_ids, views.jacobians, strict=True):
+            mujoco.mj_jacSite(m, d, jacp, jacr, site)
+
+    def _finish_read(self) -> None:
+        """Derive batched quantities (orientations, gripper openings) after reading robots."""
+        self._ee_quat[:] = ik.mat_to_quat(self._ee_mat.reshape(-1, 2, 3, 3))
+        fingers = self._qpos[:, self._finger_qadr]
+        self._gripper_open[:] = np.clip(fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0)
+
+    # ------------------------------------------------------------------ state
+
+    def frame(self, i: int) -> RobotFrame:
+        """The current state of robot i (arrays are copies)."""
+        c = self.controller
+        objects = self._qpos[i, self._obj_qslice].reshape(-1, 7)
+        return RobotFrame(
+            t_s=float(self._time[i]),
+            qpos=self._qpos[i, : self._n_robot_q].copy(),
+            qvel=self._qvel[i].copy(),
+            ee_pos=self._ee_pos[i].copy(),
+            ee_quat=self._ee_quat[i].copy(),
+            gripper=self._gripper_open[i].copy(),
+            target_pos=c.target_pos[i].copy(),
+            target_quat=c.target_quat[i].copy(),
+            object_pos=objects[:, :3].copy(),
+            object_quat=objects[:, 3:].copy(),
+            clamped=c.clamped[i].copy(),
+        )
+
+    def frames(self) -> list[RobotFrame]:
+        """The current state of every robot; cheaper than calling `frame` K times.
+
+        The frames' arrays are views into copies made for this call, so they stay valid
+        after later ticks.
+        """
+        c, n = self.controller, self._n_robot_q
+        qpos = self._qpos[:, :n].copy()
+        qvel = self._qvel.copy()
+        ee_pos, ee_quat = self._ee_pos.copy(), self._ee_quat.copy()
+        gripper = self._gripper_open.copy()
+        target_pos, target_quat = c.target_pos.copy(), c.target_quat.copy()
+        objects = self._qpos[:, self._obj_qslice].reshape(self.n_robots, -1, 7)
+        object_pos, object_quat = objects[..., :3].copy(), objects[..., 3:].copy()
+        clamped = c.clamped.copy()
+        return [
+            RobotFrame(
+                float(self._time[i]),
+                qpos[i],
+                qvel[i],
+                ee_pos[i],
+                ee_quat[i],
+                gripper[i],
+                target_pos[i],
+                target_quat[i],
+                object_pos[i],
+                object_quat[i],
+                clamped[i],
+            )
+            for i in range(self.n_robots)
+        ]
+
+    def time_s(self, i: int) -> float:
+        """Robot i's time since its last reset in [s]."""
+        return float(self.datas[i].time)

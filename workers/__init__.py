@@ -1,0 +1,1 @@
+"""Celery workers: velocity normalization, rewards, training, export and recovery jobs."""
