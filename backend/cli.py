@@ -9,6 +9,7 @@ from typing import Annotated
 
 import typer
 
+from backend.benchcli import bench_app
 from backend.preflight import PreflightError, check_database, check_port, check_redis, load_settings
 
 app = typer.Typer(
@@ -16,6 +17,7 @@ app = typer.Typer(
 )
 user_app = typer.Typer(help="Manage user accounts.", no_args_is_help=True)
 app.add_typer(user_app, name="user")
+app.add_typer(bench_app, name="bench")
 
 
 def _fail(exc: PreflightError) -> None:

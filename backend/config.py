@@ -45,6 +45,12 @@ class Settings(BaseSettings):
     login_attempts_per_minute: int = Field(default=10, ge=1)
     cookie_secure: bool = False
     heartbeat_timeout_s: float = Field(default=3.0, gt=0)
+    job_stale_after_s: float = Field(
+        default=120.0, gt=0, description="a job whose heartbeat is older is re-queued"
+    )
+    job_reconcile_interval_s: float = Field(
+        default=15.0, gt=0, description="how often each worker looks for stale jobs"
+    )
 
     @field_validator("database_url")
     @classmethod

@@ -39,6 +39,7 @@ CONTROL_KINDS = (
     "release",
     "start_episode",
     "stop_episode",
+    "mark_subtask",
     "reset",
     "load_policy",
     "hold",

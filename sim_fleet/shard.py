@@ -1,35 +1,593 @@
-"""A fleet shard: one process that owns K robots, registers them and keeps their heartbeat."""
+"""A fleet shard: one process that owns K robots and steps them on a fixed clock.
+
+Each tick (``1 / control_hz`` of sim time, paced to wall time divided by ``speed``):
+
+1. drain the latest teleop/policy command per robot from pub/sub (latest wins) and apply it;
+2. read reliable control requests from each robot's stream (assign, start/stop episode, …),
+   acknowledge each after its effect is applied;
+3. step the physics of every robot (`World.step`);
+4. record a frame for every robot in an episode, detect subtasks and success;
+5. publish state (every tick for robots someone drives, every 10th tick for idle ones) and
+   refresh the registry heartbeat once per second.
+
+Episode files are finished (fsync, rename) on a background thread so the disk never stalls
+the clock; ``episode_finished`` is emitted once the file is durable.
+"""
 
 from __future__ import annotations
 
+import datetime
+import logging
+import os
 import signal
 import time
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+import numpy as np
+import redis
+
 from sim_fleet import bus
+from sim_fleet.frames import RobotFrame
+from sim_fleet.recording import EpisodeRecorder, RecordedFile, recover_partials
+from sim_fleet.robot import teleop_mapping
+from sim_fleet.robot.commands import InvalidCommandError, RobotCommand
+from sim_fleet.tasks.base import TaskProgress
+from sim_fleet.tasks.registry import UnknownTaskError, get_task
+from sim_fleet.world import World
+
+log = logging.getLogger("dfactory.fleet")
+
+MODEL_VERSION = "sonny-1"
+IDLE_PUBLISH_EVERY = 10
+PROGRESS_EVERY = 5
+HEARTBEAT_PERIOD_S = 1.0
+OUTCOMES = ("success", "failure", "discard")
+
+
+@dataclass
+class RobotSlot:
+    """Control-plane state of one robot, next to its physics in the World."""
+
+    index: int
+    robot_id: str
+    state: str = "idle"
+    task: str | None = None
+    seed: int = 0
+    session: str | None = None
+    tutor_id: int | None = None
+    mode: str = "teleop"
+    episode_id: str | None = None
+    recorder: EpisodeRecorder | None = None
+    progress: TaskProgress | None = None
+    last_seq: int = -1
+    last_client_t: float = 0.0
+    rejected: int = 0
+    last_error: str | None = None
+    hand: list[teleop_mapping.TeleopState | None] = field(default_factory=lambda: [None, None])
+    markers: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def channel(self) -> bytes:
+        return bus.state_channel(self.robot_id).encode()
+
+    def driven(self) -> bool:
+        return self.state in ("teleop", "policy", "hold")
+
+
+def _pose(pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    return teleop_mapping.pose_matrix(np.asarray(pos, float), np.asarray(quat, float))
+
+
+class Shard:
+    """K robots, their bus traffic and their recordings.
+
+    Args:
+        client: Redis client (bytes responses).
+        shard: shard number, unique across the fleet.
+        n_robots: robots K.
+        episodes_dir: where episode files are written.
+        control_hz: control rate in [Hz].
+        speed: sim seconds per wall second (> 1 runs faster than real time).
+    """
+
+    def __init__(
+        self,
+        client: redis.Redis,
+        *,
+        shard: int,
+        n_robots: int,
+        episodes_dir: Path,
+        control_hz: float = 50.0,
+        speed: float = 1.0,
+    ) -> None:
+        if speed <= 0:
+            raise ValueError(f"speed must be > 0, got {speed}")
+        self.client = client
+        self.shard = shard
+        self.speed = speed
+        self.episodes_dir = Path(episodes_dir)
+        self.world = World(max(n_robots, 1), control_hz=control_hz)
+        self.slots = [RobotSlot(i, bus.robot_id(shard, i)) for i in range(n_robots)]
+        self.by_id = {slot.robot_id: slot for slot in self.slots}
+        self.period_s = 1.0 / control_hz
+        self.tick = 0
+        self.tick_ms: list[float] = []
+        self._finisher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="finish")
+        self._pubsub = client.pubsub(ignore_subscribe_messages=True)
+        self._control_ids = {bus.control_stream(s.robot_id): ">" for s in self.slots}
+        self._last_heartbeat = 0.0
+        self._state_publisher = _reply_off_connection(client)
+        self.stop_requested = False
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        """Recover orphaned episodes, create control groups, subscribe, register robots."""
+        for episode in recover_partials(self.episodes_dir):
+            self._emit(
+                "episode_recovered",
+                episode_id=episode.episode_id,
+                file_path=f"episodes/{episode.relpath}",
+                bytes=episode.bytes,
+                sha256=episode.sha256,
+                frame_count=episode.frame_count,
+                duration_s=episode.duration_s,
+                outcome=episode.outcome,
+                metadata=episode.metadata,
+            )
+        for stream in self._control_ids:
+            try:
+                self.client.xgroup_create(stream, "shard", id="0", mkstream=True)
+            except redis.ResponseError as exc:
+                if "BUSYGROUP" not in str(exc):
+                    raise
+        # Requests delivered before a crash but never acknowledged are applied first.
+        self._read_control({stream: "0" for stream in self._control_ids})
+        if self.slots:
+            self._pubsub.psubscribe(f"robot:s{self.shard:02d}-r*:cmd")
+        self._heartbeat(force=True)
+
+    def close(self) -> None:
+        for slot in self.slots:
+            if slot.recorder is not None:
+                # A stopping shard keeps what was recorded: the episode ends as a failure.
+                self._finish_episode(slot, "failure", reason="shard stopped")
+        self._finisher.shutdown(wait=True)
+        self._pubsub.close()
+        self._state_publisher.disconnect()
+        if self.slots:
+            self.client.hdel(bus.ROBOTS_KEY, *self.by_id)
+
+    def run(self, max_ticks: int | None = None) -> None:
+        """Tick until stopped, paced to wall time."""
+        next_t = time.perf_counter()
+        while not self.stop_requested and (max_ticks is None or self.tick < max_ticks):
+            started = time.perf_counter()
+            self.step_once()
+            self.tick_ms.append((time.perf_counter() - started) * 1000.0)
+            if len(self.tick_ms) > 10_000:
+                del self.tick_ms[:5_000]
+            next_t += self.period_s / self.speed
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -1.0:
+                next_t = time.perf_counter()  # far behind: drop the backlog, don't spiral
+
+    def step_once(self) -> None:
+        self._drain_commands()
+        self._read_control(self._control_ids)
+        self.world.step()
+        frames = self.world.frames()
+        self._record(frames)
+        self._publish(frames)
+        self._heartbeat()
+        self.tick += 1
+
+    # ------------------------------------------------------------------ inputs
+
+    def _drain_commands(self) -> None:
+        latest: dict[str, tuple[dict[str, Any], float]] = {}
+        while True:
+            message = self._pubsub.get_message(timeout=0.0)
+            if message is None:
+                break
+            rid = message["channel"].decode().split(":")[1]
+            try:
+                latest[rid] = (bus.unpack(message["data"]), time.time())
+            except ValueError:
+                continue
+        for rid, (payload, arrived_s) in latest.items():
+            slot = self.by_id.get(rid)
+            if slot is not None:
+                self._apply_command(slot, payload, arrived_s)
+
+    def _apply_command(self, slot: RobotSlot, payload: dict[str, Any], arrived_s: float) -> None:
+        if not slot.driven() or payload.get("session") != slot.session:
+            slot.rejected += 1
+            slot.last_error = "command for a session that does not own this robot"
+            return
+        seq = int(payload.get("seq", -1))
+        if seq <= slot.last_seq:
+            return  # stale: latest wins
+        try:
+            command = self._to_robot_command(slot, payload)
+            if command is not None:
+                self.world.apply_command(slot.index, command)
+        except (InvalidCommandError, KeyError, TypeError, ValueError) as exc:
+            slot.rejected += 1
+            slot.last_error = str(exc)
+            return
+        if slot.state == "hold":
+            slot.state = slot.mode if slot.mode == "policy" else "teleop"
+        slot.last_seq = seq
+        slot.last_client_t = float(payload.get("t_client", 0.0))
+        if slot.recorder is not None:
+            slot.recorder.write_command(
+                self.world.time_s(slot.index),
+                seq,
+                slot.session or "",
+                arrived_s,
+                {k: v for k, v in payload.items() if k not in ("session",)},
+            )
+
+    def _to_robot_command(self, slot: RobotSlot, payload: dict[str, Any]) -> RobotCommand | None:
+        """Turn a bus command into a robot command.
+
+        Kinds: ``target`` (absolute pos/quat/gripper/joints), ``delta`` (dpos (2, 3) in [m]
+        added to the current targets) and ``hand`` (operator hand poses mapped one-to-one
+        through the clutch mapping of `teleop_mapping`).
+        """
+        from sim_fleet.robot.commands import parse_command
+
+        kind = payload.get("kind", "target")
+        body = {
+            k: payload[k] for k in ("pos", "quat", "gripper", "joints", "active") if k in payload
+        }
+        if kind == "target":
+            return parse_command(body)
+        controller = self.world.controller
+        if kind == "delta":
+            dpos = np.asarray(payload["dpos"], dtype=float)
+            if dpos.shape != (2, 3) or not np.all(np.isfinite(dpos)):
+                raise InvalidCommandError("dpos: expected finite numbers of shape (2, 3)")
+            body["pos"] = controller.target_pos[slot.index] + dpos
+            return parse_command(body)
+        if kind == "hand":
+            hand_pos = np.asarray(payload["hand_pos"], dtype=float)
+            hand_quat = np.asarray(payload["hand_quat"], dtype=float)
+            clutch = np.asarray(payload.get("clutch", [False, False]), dtype=bool)
+            if hand_pos.shape != (2, 3) or hand_quat.shape != (2, 4) or clutch.shape != (2,):
+                raise InvalidCommandError("hand_pos (2, 3), hand_quat (2, 4), clutch (2,) expected")
+            if not (np.all(np.isfinite(hand_pos)) and np.all(np.isfinite(hand_quat))):
+                raise InvalidCommandError("hand pose contains a non-finite number")
+            targets_pos = controller.target_pos[slot.index].copy()
+            targets_quat = controller.target_quat[slot.index].copy()
+            for arm in range(2):
+                hand = _pose(hand_pos[arm], hand_quat[arm] / np.linalg.norm(hand_quat[arm]))
+                state = slot.hand[arm]
+                if state is None:
+                    state = teleop_mapping.begin(hand, _pose(targets_pos[arm], targets_quat[arm]))
+                state = (
+                    teleop_mapping.clutch_down(state, hand)
+                    if clutch[arm]
+                    else teleop_mapping.clutch_up(state, hand)
+                )
+                slot.hand[arm] = state
+                targets_pos[arm], targets_quat[arm] = teleop_mapping.pose_parts(
+                    teleop_mapping.robot_target(state, hand)
+                )
+            body["pos"], body["quat"] = targets_pos, targets_quat
+            return parse_command(body)
+        raise InvalidCommandError(f"unknown command kind {kind!r}; expected target, delta or hand")
+
+    def _read_control(self, streams: dict[str, str]) -> None:
+        if not streams:
+            return
+        replies = self.client.xreadgroup("shard", f"shard-{self.shard}", streams, count=16)
+        for stream_name, entries in replies or []:
+            stream = stream_name.decode()
+            rid = stream.split(":")[1]
+            for entry_id, fields in entries:
+                if fields:
+                    try:
+                        kind, body = bus.decode_control(fields)
+                        self._apply_control(self.by_id[rid], kind, body)
+                    except (KeyError, ValueError, TypeError, UnknownTaskError) as exc:
+                        self._emit("fault", robot_id=rid, reason=f"bad control request: {exc}")
+                    except Exception as exc:  # one bad request must not stop the other robots
+                        log.exception("control request %s on %s failed", kind, rid)
+                        self._emit("fault", robot_id=rid, reason=f"control {kind} failed: {exc}")
+                self.client.xack(stream, "shard", entry_id)
+
+    def _apply_control(self, slot: RobotSlot, kind: str, body: dict[str, Any]) -> None:
+        if kind == "assign":
+            task = body["task"]
+            get_task(task)
+            self._end_if_recording(slot, "failure", "reassigned")
+            slot.session, slot.tutor_id = body.get("session"), body.get("tutor_id")
+            slot.mode = body.get("mode", "teleop")
+            self._reset(slot, task, int(body.get("seed", self._new_seed())))
+        elif kind == "release":
+            self._end_if_recording(slot, "failure", "released")
+            slot.session, slot.tutor_id = None, None
+            self._reset(slot, slot.task, self._new_seed())
+        elif kind == "start_episode":
+            if slot.session is None or body.get("session") != slot.session:
+                raise ValueError("start_episode for a session that does not own the robot")
+            self._end_if_recording(slot, "failure", "restarted")
+            self._start_episode(slot, body.get("episode_id") or uuid.uuid4().hex)
+        elif kind == "stop_episode":
+            outcome = body.get("outcome", "success")
+            if outcome not in OUTCOMES:
+                raise ValueError(f"outcome {outcome!r}; expected one of {OUTCOMES}")
+            if slot.recorder is not None:
+                self._finish_episode(slot, outcome, reason=body.get("reason"))
+            self._reset(slot, slot.task, self._new_seed())
+        elif kind == "mark_subtask":
+            if slot.recorder is not None:
+                marker = {
+                    "t_s": self.world.time_s(slot.index),
+                    "source": "tutor",
+                    "name": body.get("name"),
+                    "index": len([m for m in slot.markers if m["source"] == "tutor"]),
+                }
+                slot.markers.append(marker)
+                slot.recorder.write_event(marker["t_s"], "subtask", marker)
+        elif kind == "reset":
+            self._end_if_recording(slot, "failure", "reset")
+            self._reset(slot, body.get("task", slot.task), int(body.get("seed", self._new_seed())))
+        elif kind == "hold":
+            # Targets at the measured pose: the arms stop where they are.
+            frame = self.world.frame(slot.index)
+            self.world.apply_command(slot.index, RobotCommand(pos=frame.ee_pos, quat=frame.ee_quat))
+            slot.state = "hold"
+        elif kind == "load_policy":
+            slot.mode = "policy"
+        self._heartbeat(force=True)
+
+    @staticmethod
+    def _new_seed() -> int:
+        return int.from_bytes(os.urandom(4), "little")
+
+    # ------------------------------------------------------------------ episodes
+
+    def _reset(self, slot: RobotSlot, task: str | None, seed: int) -> None:
+        slot.state = "resetting"
+        slot.task, slot.seed = task, seed
+        self.world.reset(slot.index, task, seed)
+        slot.hand = [None, None]
+        slot.last_seq = -1
+        slot.state = "idle"
+
+    def _start_episode(self, slot: RobotSlot, episode_id: str) -> None:
+        if slot.task is None:
+            raise ValueError("start_episode before a task was assigned")
+        self.world.reset(slot.index, slot.task, slot.seed)
+        started_at = datetime.datetime.now(datetime.UTC)
+        metadata = {
+            "robot": slot.robot_id,
+            "shard": str(self.shard),
+            "task": slot.task,
+            "seed": str(slot.seed),
+            "tutor": "" if slot.tutor_id is None else str(slot.tutor_id),
+            "mode": slot.mode,
+            "session": slot.session or "",
+            "model_version": MODEL_VERSION,
+            "code_version": _code_version(),
+        }
+        slot.recorder = EpisodeRecorder.open(
+            self.episodes_dir,
+            episode_id,
+            metadata,
+            self.world.joint_names,
+            self.world.object_names,
+            started_at,
+        )
+        slot.episode_id = episode_id
+        slot.progress = TaskProgress(get_task(slot.task), self.world.object_names)
+        slot.markers = []
+        slot.hand = [None, None]
+        slot.last_seq = -1
+        slot.state = "policy" if slot.mode == "policy" else "teleop"
+        slot.recorder.write_event(0.0, "mode", {"mode": slot.mode, "state": slot.state})
+        self._emit(
+            "episode_started",
+            episode_id=episode_id,
+            robot_id=slot.robot_id,
+            task=slot.task,
+            tutor_id=slot.tutor_id,
+            session=slot.session,
+            mode=slot.mode,
+            seed=slot.seed,
+            started_at=started_at.timestamp(),
+        )
+
+    def _end_if_recording(self, slot: RobotSlot, outcome: str, reason: str) -> None:
+        if slot.recorder is not None:
+            self._finish_episode(slot, outcome, reason=reason)
+
+    def _finish_episode(self, slot: RobotSlot, outcome: str, reason: str | None = None) -> None:
+        recorder, episode_id = slot.recorder, slot.episode_id
+        assert recorder is not None and episode_id is not None
+        progress = slot.progress
+        detected = [{"name": n, "t_s": t} for n, t in (progress.completed if progress else [])]
+        tutor_markers = [m for m in slot.markers if m["source"] == "tutor"]
+        success_detected = bool(progress.success) if progress else False
+        fields = {
+            "episode_id": episode_id,
+            "robot_id": slot.robot_id,
+            "task": slot.task,
+            "tutor_id": slot.tutor_id,
+            "session": slot.session,
+            "mode": slot.mode,
+            "outcome": outcome,
+            "reason": reason,
+            "success_detected": success_detected,
+            "subtasks_detected": detected,
+            "subtask_markers": tutor_markers,
+            "ended_at": time.time(),
+        }
+        slot.recorder, slot.episode_id, slot.progress = None, None, None
+        if outcome == "discard":
+            recorder.abort()
+            self._emit("episode_finished", **fields, file_path=None)
+            return
+
+        def finish() -> None:
+            try:
+                recorded: RecordedFile = recorder.finish(outcome)
+            except Exception as exc:  # the file stays .partial and is recovered on restart
+                log.exception("finishing episode %s failed", episode_id)
+                self._emit("fault", robot_id=fields["robot_id"], reason=f"finish failed: {exc}")
+                return
+            self._emit(
+                "episode_finished",
+                **fields,
+                file_path=f"episodes/{recorded.relpath}",
+                bytes=recorded.bytes,
+                sha256=recorded.sha256,
+                frame_count=recorded.frame_count,
+                duration_s=recorded.duration_s,
+            )
+
+        self._finisher.submit(finish)
+
+    def _record(self, frames: list[RobotFrame]) -> None:
+        for slot in self.slots:
+            if slot.recorder is None:
+                continue
+            frame = frames[slot.index]
+            if not np.all(np.isfinite(frame.qpos)):
+                self._emit("fault", robot_id=slot.robot_id, reason="physics diverged")
+                self._finish_episode(slot, "failure", reason="physics diverged")
+                self._reset(slot, slot.task, self._new_seed())
+                continue
+            slot.recorder.write_frame(frame)
+            # Subtask and success checks at 10 Hz: 0.1 s resolution, a fifth of the cost.
+            if slot.progress is not None and self.tick % PROGRESS_EVERY == 0:
+                for name in slot.progress.update(frame):
+                    slot.recorder.write_event(
+                        frame.t_s, "subtask", {"name": name, "source": "sim", "t_s": frame.t_s}
+                    )
+
+    # ------------------------------------------------------------------ outputs
+
+    def _publish(self, frames: list[RobotFrame]) -> None:
+        batch: list[bytes] = []
+        publish_idle = self.tick % IDLE_PUBLISH_EVERY == 0
+        for slot in self.slots:
+            if not (slot.driven() or publish_idle):
+                continue
+            frame = frames[slot.index]
+            progress = slot.progress
+            message = {
+                "robot_id": slot.robot_id,
+                "state": slot.state,
+                "task": slot.task,
+                "episode_id": slot.episode_id,
+                "t_s": frame.t_s,
+                "seq": slot.last_seq,
+                "t_client": slot.last_client_t,
+                "ee_pos": frame.ee_pos.ravel().tolist(),
+                "ee_quat": frame.ee_quat.ravel().tolist(),
+                "target_pos": frame.target_pos.ravel().tolist(),
+                "target_quat": frame.target_quat.ravel().tolist(),
+                "gripper": frame.gripper.tolist(),
+                "qpos": frame.qpos.tolist(),
+                "object_pos": frame.object_pos.ravel().tolist(),
+                "object_quat": frame.object_quat.ravel().tolist(),
+                "clamped": frame.clamped.tolist(),
+                "subtasks_done": progress.done.tolist() if progress else [],
+                "success": bool(progress.success) if progress else False,
+                "rejected": slot.rejected,
+                "error": slot.last_error,
+            }
+            batch.append(_resp_publish(slot.channel, bus.pack(message)))
+        if batch:
+            self._state_publisher.send_packed_command([b"".join(batch)], check_health=False)
+
+    def _heartbeat(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_heartbeat < HEARTBEAT_PERIOD_S:
+            return
+        self._last_heartbeat = now
+        mapping = {
+            slot.robot_id: bus.encode_registry_entry(
+                self.shard,
+                slot.state,
+                slot.task,
+                session=slot.session,
+                episode_id=slot.episode_id,
+                mode=slot.mode,
+                pid=os.getpid(),
+            )
+            for slot in self.slots
+        }
+        if mapping:
+            self.client.hset(bus.ROBOTS_KEY, mapping=mapping)  # type: ignore[arg-type]
+
+    def _emit(self, kind: str, **fields: Any) -> None:
+        self.client.xadd(
+            bus.EVENTS_STREAM,
+            bus.encode_event(kind, **fields),  # type: ignore[arg-type]
+            maxlen=bus.EVENTS_MAXLEN,
+            approximate=True,
+        )
+
+
+def _resp_publish(channel: bytes, payload: bytes) -> bytes:
+    """One PUBLISH in Redis' wire protocol (RESP2), built without redis-py's per-arg encoder."""
+    return b"*3\r\n$7\r\nPUBLISH\r\n$%d\r\n%s\r\n$%d\r\n%s\r\n" % (
+        len(channel),
+        channel,
+        len(payload),
+        payload,
+    )
+
+
+def _reply_off_connection(client: redis.Redis) -> Any:
+    """A dedicated connection that never reads replies (``CLIENT REPLY OFF``).
+
+    State is latest-wins and published 5000 times a second at full fleet load; waiting for
+    and parsing each integer reply would cost more than the publish itself.
+    """
+    connection = client.connection_pool.make_connection()
+    connection.connect()
+    connection.send_command("CLIENT", "REPLY", "OFF")
+    return connection
+
+
+def _code_version() -> str:
+    from backend import __version__
+
+    return __version__
 
 
 def run_shard(settings: Any, *, n_robots: int, shard: int, speed: float = 1.0) -> int:
-    import redis
-
+    """Entry point of ``dfactory fleet``: run until SIGTERM/SIGINT; returns the exit status."""
+    logging.basicConfig(level=logging.WARNING)
     client = redis.Redis.from_url(settings.require_redis_url())
-    ids = [bus.robot_id(shard, i) for i in range(n_robots)]
-    stop = False
+    instance = Shard(
+        client,
+        shard=shard,
+        n_robots=n_robots,
+        episodes_dir=Path(settings.storage_dir) / "episodes",
+        speed=speed,
+    )
 
     def on_signal(_signum: int, _frame: object) -> None:
-        nonlocal stop
-        stop = True
+        instance.stop_requested = True
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    instance.start()
     try:
-        while not stop:
-            pipe = client.pipeline()
-            for rid in ids:
-                pipe.hset(bus.ROBOTS_KEY, rid, bus.encode_registry_entry(shard, "idle", None))
-            pipe.execute()
-            time.sleep(0.5)
+        instance.run()
     finally:
-        if ids:
-            client.hdel(bus.ROBOTS_KEY, *ids)
+        instance.close()
     return 0

@@ -40,16 +40,38 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 
 
 def mat_to_quat(mat: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices to (..., 4) unit quaternions with w >= 0."""
-    m00, m11, m22 = mat[..., 0, 0], mat[..., 1, 1], mat[..., 2, 2]
-    w = 0.5 * np.sqrt(np.maximum(0.0, 1.0 + m00 + m11 + m22))
-    x = 0.5 * np.sqrt(np.maximum(0.0, 1.0 + m00 - m11 - m22))
-    y = 0.5 * np.sqrt(np.maximum(0.0, 1.0 - m00 + m11 - m22))
-    z = 0.5 * np.sqrt(np.maximum(0.0, 1.0 - m00 - m11 + m22))
-    x = np.copysign(x, mat[..., 2, 1] - mat[..., 1, 2])
-    y = np.copysign(y, mat[..., 0, 2] - mat[..., 2, 0])
-    z = np.copysign(z, mat[..., 1, 0] - mat[..., 0, 1])
-    return quat_normalize(np.stack([w, x, y, z], axis=-1))
+    """(..., 3, 3) rotation matrices to (..., 4) unit quaternions with w >= 0.
+
+    Shepperd's method: the largest of |w|, |x|, |y|, |z| comes from the diagonal and the others
+    from off-diagonal sums and differences, which stays exact for half turns (w = 0), the
+    orientation of a gripper pointing straight down.
+    """
+    m = mat
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    s_w = m[..., 2, 1] - m[..., 1, 2]
+    s_x = m[..., 0, 2] - m[..., 2, 0]
+    s_y = m[..., 1, 0] - m[..., 0, 1]
+    a_xy = m[..., 0, 1] + m[..., 1, 0]
+    a_xz = m[..., 0, 2] + m[..., 2, 0]
+    a_yz = m[..., 1, 2] + m[..., 2, 1]
+    # Four times the squares of w, x, y, z.
+    diag = np.stack(
+        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22],
+        axis=-1,
+    )
+    # Row k is the quaternion times 4 q_k, computed with q_k the pivot.
+    candidates = np.stack(
+        [
+            np.stack([diag[..., 0], s_w, s_x, s_y], axis=-1),
+            np.stack([s_w, diag[..., 1], a_xy, a_xz], axis=-1),
+            np.stack([s_x, a_xy, diag[..., 2], a_yz], axis=-1),
+            np.stack([s_y, a_xz, a_yz, diag[..., 3]], axis=-1),
+        ],
+        axis=-2,
+    )
+    pivot = np.argmax(diag, axis=-1)[..., None, None]
+    q = np.take_along_axis(candidates, pivot, axis=-2)[..., 0, :]
+    return quat_normalize(q)
 
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:

@@ -8,22 +8,27 @@ the hand may move freely; on release the mapping resumes from the new hand pose 
 Frames (poses are 4x4 homogeneous transforms; `T_a_b` is frame b expressed in frame a, the
 paper's ^aT_b; positions in [m]):
     m   operator (master) world frame; hand poses are given in it.
-    w   robot world frame; targets are returned in it.
-    mi  the hand at the start of the mapping; yi the gripper at that moment.
-    u   the hand at the last clutch release (starts as mi); d the hand at the last clutch press.
-    r   the operator reference frame: the rotation of mi, so that "right" for the operator
-        stays "right" however the hand was turned at the start (eqs. III.3-III.5).
+    w   robot world frame; targets are returned in it. R_w_m rotates m axes into w axes.
+    mi  the hand when the mapping began; yi the gripper at that moment.
+    u   the hand at the last clutch release (starts as mi); d the hand at the last press.
+    r   the operator reference frame, which has the orientation of mi (eqs. III.3-III.5).
 
-Per control tick (eqs. III.8-III.10):
-    T_mi_mc = T_mi_u · T_u_m · T_m_mc                 relative hand motion since the start
-    T_r_mc  = T_r_m · T_mi_mc · T_m_r                 the same motion in the reference frame
-    target  = (R_w_m · T_r_mc · R_m_w) applied to T_w_yi
-On clutch release (eqs. III.6, III.7): T_mi_u ← T_mi_u · T_u_m · T_m_d, then T_m_u ← T_m_mc.
+Without clutching, eqs. III.3-III.4 give the hand motion in the reference frame,
+T_r_mc = T_r_m · T_mi_m · T_m_mc · T_m_r, which works out to a rotation R_mc R_mi^T about the
+hand and a translation p_mc - p_mi along the operator's own axes: moving the hand to the right
+moves the gripper to the right however the hand was turned at the start. Eq. III.5 then maps
+that motion into robot axes and applies it to the gripper's initial pose.
 
-One deliberate difference from eq. III.10: the paper left-multiplies T_w_yi, which turns the
-gripper's position about the robot world origin when the hand turns. Here the rotation is
-applied about the gripper's own grasp point and the translation is added in the world frame,
-which is what "the gripper turns like my hand" means on a robot whose origin is its base.
+The clutch (eqs. III.6-III.8) leaves out the motion between a press (d) and a release (u):
+motion before the press is folded into an accumulated offset, and later motion is measured
+from the hand pose at the release.
+
+Two deliberate differences from the paper, both invisible without clutching and rotation:
+  * Eq. III.10 left-multiplies T_w_yi, which would swing the gripper about the robot base when
+    the hand turns; here the rotation turns the gripper about its own grasp point.
+  * Eqs. III.6-III.8 chain the clutch segments in the hand's body frame, so a hand turned while
+    clutched would turn every later translation; here the segments are accumulated in the
+    reference frame r, so "right" stays "right" after re-centring.
 """
 
 from __future__ import annotations
@@ -48,43 +53,25 @@ def pose_parts(transform: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return transform[:3, 3].copy(), ik.mat_to_quat(transform[:3, :3])
 
 
-def invert(transform: np.ndarray) -> np.ndarray:
-    """Inverse of a (4, 4) rigid transform (T_a_b -> T_b_a)."""
-    rot_t = transform[:3, :3].T
-    inverse = np.eye(4)
-    inverse[:3, :3] = rot_t
-    inverse[:3, 3] = -rot_t @ transform[:3, 3]
-    return inverse
-
-
-def rotation_only(transform: np.ndarray) -> np.ndarray:
-    """(4, 4) transform with the rotation of `transform` and no translation."""
-    pure = np.eye(4)
-    pure[:3, :3] = transform[:3, :3]
-    return pure
-
-
 @dataclass(frozen=True, slots=True)
 class TeleopState:
     """The mapping state of one arm.
 
     Attributes:
-        R_w_m: (4, 4) pure rotation from the operator world frame to the robot world frame.
-        T_m_mi: (4, 4) hand pose when the mapping began.
+        R_w_m: (3, 3) rotation from operator world axes to robot world axes.
         T_w_yi: (4, 4) gripper pose when the mapping began.
-        T_mi_u: (4, 4) hand motion accumulated up to the last clutch release, in frame mi.
-        T_m_u: (4, 4) hand pose at the last clutch release.
-        T_m_d: (4, 4) hand pose at the last clutch press (meaningful while clutched).
+        T_m_u: (4, 4) hand pose at the last clutch release (the start counts as one).
+        offset_pos: (3,) hand translation accumulated before the last press, in [m], m axes.
+        offset_rot: (3, 3) hand rotation accumulated before the last press, m axes.
         clutched: True while the clutch is pressed and the robot target is held.
         held_target: (4, 4) robot target frozen at the clutch press.
     """
 
     R_w_m: np.ndarray
-    T_m_mi: np.ndarray
     T_w_yi: np.ndarray
-    T_mi_u: np.ndarray
     T_m_u: np.ndarray
-    T_m_d: np.ndarray
+    offset_pos: np.ndarray
+    offset_rot: np.ndarray
     clutched: bool
     held_target: np.ndarray
 
@@ -92,66 +79,74 @@ class TeleopState:
 def begin(
     hand_pose: np.ndarray, gripper_pose: np.ndarray, R_w_m: np.ndarray | None = None
 ) -> TeleopState:
-    """Start mapping: the current hand pose now corresponds to the current gripper pose.
+    """Start mapping: the current hand pose T_m_mi now corresponds to the gripper pose T_w_yi.
 
     Args:
-        hand_pose: (4, 4) hand pose T_m_mi in the operator world frame.
-        gripper_pose: (4, 4) gripper pose T_w_yi in the robot world frame.
-        R_w_m: (3, 3) or (4, 4) rotation from operator world to robot world axes; identity
-            when the operator's axes match the robot's (x forward, y left, z up).
+        hand_pose: (4, 4) hand pose in the operator world frame.
+        gripper_pose: (4, 4) gripper pose in the robot world frame.
+        R_w_m: (3, 3) rotation from operator world axes to robot world axes; identity when
+            the operator's axes match the robot's (x forward, y left, z up).
     """
-    rotation = np.eye(4)
-    if R_w_m is not None:
-        rotation[:3, :3] = np.asarray(R_w_m)[:3, :3]
     return TeleopState(
-        R_w_m=rotation,
-        T_m_mi=hand_pose.copy(),
+        R_w_m=np.eye(3) if R_w_m is None else np.asarray(R_w_m, dtype=float)[:3, :3],
         T_w_yi=gripper_pose.copy(),
-        T_mi_u=np.eye(4),
         T_m_u=hand_pose.copy(),
-        T_m_d=hand_pose.copy(),
+        offset_pos=np.zeros(3),
+        offset_rot=np.eye(3),
         clutched=False,
         held_target=gripper_pose.copy(),
     )
 
 
-def _relative_motion(state: TeleopState, hand_pose: np.ndarray) -> np.ndarray:
-    """T_r_mc of eqs. III.8-III.9: hand motion since the start, clutch periods excluded."""
-    T_mi_mc = state.T_mi_u @ invert(state.T_m_u) @ hand_pose
-    T_m_r = rotation_only(state.T_m_mi)  # r has the orientation of mi
-    return T_m_r @ T_mi_mc @ invert(T_m_r)
+def hand_motion(state: TeleopState, hand_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hand motion since the mapping began, clutch periods left out (eqs. III.8-III.9).
+
+    Args:
+        state: the mapping state.
+        hand_pose: (4, 4) current hand pose T_m_mc.
+
+    Returns:
+        ((3,) translation in [m] along the operator's axes, (3, 3) rotation about the hand).
+    """
+    translation = state.offset_pos + hand_pose[:3, 3] - state.T_m_u[:3, 3]
+    rotation = hand_pose[:3, :3] @ state.T_m_u[:3, :3].T @ state.offset_rot
+    return translation, rotation
 
 
 def robot_target(state: TeleopState, hand_pose: np.ndarray) -> np.ndarray:
     """(4, 4) gripper target T_w_yc for the current hand pose T_m_mc (eq. III.10).
 
-    While clutched, the target held at the clutch press is returned.
+    The gripper moves by the hand's translation, turned into robot axes, and turns by the
+    hand's rotation about its own grasp point. While clutched, the target held at the press
+    is returned.
     """
     if state.clutched:
         return state.held_target.copy()
-    motion_m = _relative_motion(state, hand_pose)
-    motion_w = state.R_w_m @ motion_m @ invert(state.R_w_m)
+    translation, rotation = hand_motion(state, hand_pose)
+    R_w_m = state.R_w_m
     target = np.eye(4)
-    target[:3, :3] = motion_w[:3, :3] @ state.T_w_yi[:3, :3]
-    target[:3, 3] = state.T_w_yi[:3, 3] + motion_w[:3, 3]
+    target[:3, :3] = R_w_m @ rotation @ R_w_m.T @ state.T_w_yi[:3, :3]
+    target[:3, 3] = state.T_w_yi[:3, 3] + R_w_m @ translation
     return target
 
 
 def clutch_down(state: TeleopState, hand_pose: np.ndarray) -> TeleopState:
-    """Press the clutch: the robot target freezes and the hand may move freely."""
+    """Press the clutch at hand pose T_m_d: the robot target freezes, the hand moves freely."""
     if state.clutched:
         return state
+    translation, rotation = hand_motion(state, hand_pose)
     return replace(
         state,
-        T_m_d=hand_pose.copy(),
+        offset_pos=translation,
+        offset_rot=rotation,
         clutched=True,
         held_target=robot_target(state, hand_pose),
     )
 
 
 def clutch_up(state: TeleopState, hand_pose: np.ndarray) -> TeleopState:
-    """Release the clutch (eqs. III.6-III.7): mapping resumes from here, with no jump."""
+    """Release the clutch (eqs. III.6-III.7): T_m_u becomes the current hand pose, so the
+    mapping resumes from here with no jump."""
     if not state.clutched:
         return state
-    T_mi_u = state.T_mi_u @ invert(state.T_m_u) @ state.T_m_d
-    return replace(state, T_mi_u=T_mi_u, T_m_u=hand_pose.copy(), clutched=False)
+    return replace(state, T_m_u=hand_pose.copy(), clutched=False)

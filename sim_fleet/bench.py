@@ -1,0 +1,119 @@
+"""``dfactory bench fleet``: a shard with every robot in an episode, recording, driven by a
+scripted command stream from a separate process, timed tick by tick."""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import redis
+
+from sim_fleet import bus
+from sim_fleet.shard import Shard
+
+COMMAND_HZ = 30.0
+
+
+def _command_stream(redis_url: str, robot_ids: list[str], seconds: float, ready: Any) -> None:
+    """Publish target commands at COMMAND_HZ per robot: small circles in front of each arm."""
+    client = redis.Redis.from_url(redis_url)
+    ready.wait()
+    start = time.perf_counter()
+    seq = 0
+    base = np.array([[0.45, 0.25, 1.0], [0.45, -0.25, 1.0]])
+    while (elapsed := time.perf_counter() - start) < seconds:
+        seq += 1
+        pipe = client.pipeline(transaction=False)
+        for k, rid in enumerate(robot_ids):
+            phase = elapsed * 1.5 + k
+            offset = 0.08 * np.array([math.cos(phase), math.sin(phase), 0.5 * math.sin(phase)])
+            message = {
+                "seq": seq,
+                "session": f"bench-{rid}",
+                "t_client": time.time() * 1000.0,
+                "kind": "target",
+                "pos": (base + offset).tolist(),
+                "gripper": [0.5 + 0.5 * math.sin(phase), 1.0],
+            }
+            pipe.publish(bus.cmd_channel(rid), bus.pack(message))
+        pipe.execute()
+        time.sleep(max(0.0, start + seq / COMMAND_HZ - time.perf_counter()))
+
+
+def run_fleet_benchmark(
+    robots: int, seconds: float, task: str = "pick_place", redis_url: str | None = None
+) -> dict[str, Any]:
+    """Run the benchmark; starts a private Redis unless ``redis_url`` is given."""
+    from backend.kit.redis import free_port, start_redis_server
+
+    with tempfile.TemporaryDirectory(prefix="dfactory-bench-") as tmp:
+        server = None
+        if redis_url is None:
+            port = free_port()
+            server = start_redis_server(port, Path(tmp) / "redis")
+            redis_url = f"redis://127.0.0.1:{port}/0"
+        try:
+            return _measure(robots, seconds, task, redis_url, Path(tmp) / "episodes")
+        finally:
+            if server is not None:
+                server.terminate()
+                server.wait()
+
+
+def _measure(
+    robots: int, seconds: float, task: str, redis_url: str, episodes: Path
+) -> dict[str, Any]:
+    client = redis.Redis.from_url(redis_url)
+    shard = Shard(client, shard=90, n_robots=robots, episodes_dir=episodes)
+    shard.start()
+    for slot in shard.slots:
+        stream = bus.control_stream(slot.robot_id)
+        session = f"bench-{slot.robot_id}"
+        client.xadd(
+            stream, bus.encode_control("assign", task=task, session=session, seed=slot.index)
+        )
+        client.xadd(stream, bus.encode_control("start_episode", session=session))
+    shard.run(max_ticks=2)  # apply the control requests before timing
+    ready = mp.get_context("spawn").Event()
+    feeder = mp.get_context("spawn").Process(
+        target=_command_stream,
+        args=(redis_url, [s.robot_id for s in shard.slots], seconds + 1.0, ready),
+        daemon=True,
+    )
+    feeder.start()
+    ready.set()
+    time.sleep(0.2)
+    shard.tick_ms.clear()
+    ticks = round(seconds / shard.period_s)
+    start_tick, wall0, cpu0 = shard.tick, time.perf_counter(), time.process_time()
+    shard.run(max_ticks=shard.tick + ticks)
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    recording = all(slot.recorder is not None for slot in shard.slots)
+    applied = sum(max(slot.last_seq, 0) for slot in shard.slots)
+    feeder.terminate()
+    feeder.join()
+    shard.close()
+    ticks_run = shard.tick - start_tick
+    tick_ms = np.asarray(shard.tick_ms)
+    sim_s = ticks_run * shard.period_s
+    return {
+        "robots": robots,
+        "seconds": round(wall, 3),
+        "sim_seconds": round(sim_s, 3),
+        "real_time_factor": round(sim_s / wall, 3),
+        "tick_p50_ms": round(float(np.percentile(tick_ms, 50)), 3),
+        "tick_p99_ms": round(float(np.percentile(tick_ms, 99)), 3),
+        "tick_max_ms": round(float(tick_ms.max()), 3),
+        "cpu_cores_used": round(cpu / wall, 3),
+        "physics_steps_per_s": round(robots * ticks_run * shard.world.substeps / wall, 1),
+        "physics_timestep_ms": round(float(shard.world.model.opt.timestep) * 1000, 3),
+        "control_hz": round(1.0 / shard.period_s, 3),
+        "recording": recording,
+        "commands_applied_per_robot": round(applied / max(robots, 1), 1),
+        "episode_files": len(list(episodes.rglob("*.mcap"))),
+    }

@@ -1,0 +1,200 @@
+"""The fleet shard on a real Redis: control plane, commands, events and crash recovery."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import redis
+
+from sim_fleet import bus
+from sim_fleet.episode_reader import read_episode
+from sim_fleet.shard import Shard
+
+
+@pytest.fixture()
+def shard(redis_client: redis.Redis, tmp_path: Path) -> Iterator[Shard]:
+    instance = Shard(redis_client, shard=0, n_robots=2, episodes_dir=tmp_path / "episodes")
+    instance.start()
+    yield instance
+    instance.close()
+
+
+def _control(client: redis.Redis, rid: str, kind: str, **body: Any) -> None:
+    client.xadd(bus.control_stream(rid), bus.encode_control(kind, **body))  # type: ignore[arg-type]
+
+
+def _events(client: redis.Redis) -> list[tuple[str, dict[str, Any]]]:
+    return [bus.decode_event(fields) for _, fields in client.xrange(bus.EVENTS_STREAM)]
+
+
+def _command(client: redis.Redis, rid: str, **body: Any) -> None:
+    client.publish(bus.cmd_channel(rid), bus.pack(body))
+
+
+def _ticks(shard: Shard, n: int) -> None:
+    for _ in range(n):
+        shard.step_once()
+        time.sleep(0.002)  # let pub/sub deliveries land between ticks
+
+
+def _start(client: redis.Redis, shard: Shard, rid: str, session: str = "S1") -> None:
+    _control(client, rid, "assign", task="pick_place", session=session, tutor_id=7, seed=3)
+    _control(client, rid, "start_episode", session=session)
+    _ticks(shard, 2)
+
+
+def test_registry_lists_every_robot_with_a_fresh_heartbeat(
+    shard: Shard, redis_client: redis.Redis
+) -> None:
+    entries = bus.decode_registry(redis_client.hgetall(bus.ROBOTS_KEY))
+    assert [e.robot_id for e in entries] == ["s00-r000", "s00-r001"]
+    assert all(e.online() and e.state == "idle" for e in entries)
+
+
+def test_episode_start_drive_finish_produces_a_durable_file(
+    shard: Shard, redis_client: redis.Redis, tmp_path: Path
+) -> None:
+    rid = "s00-r000"
+    _start(redis_client, shard, rid)
+    assert shard.by_id[rid].state == "teleop"
+    start = shard.world.frame(0).ee_pos[0].copy()
+    goal = start + np.array([0.05, 0.0, 0.05])
+    for seq in range(1, 30):
+        _command(
+            redis_client,
+            rid,
+            seq=seq,
+            session="S1",
+            kind="target",
+            pos=[goal.tolist(), shard.world.frame(0).target_pos[1].tolist()],
+        )
+        _ticks(shard, 1)
+    _control(redis_client, rid, "mark_subtask", name="grasp")
+    _ticks(shard, 3)
+    _control(redis_client, rid, "stop_episode", outcome="success")
+    _ticks(shard, 1)
+    shard._finisher.submit(lambda: None).result()  # wait for the file to be durable
+    kinds = [kind for kind, _ in _events(redis_client)]
+    assert kinds == ["episode_started", "episode_finished"]
+    finished = _events(redis_client)[1][1]
+    assert finished["outcome"] == "success" and finished["tutor_id"] == 7
+    assert finished["subtask_markers"][0]["name"] == "grasp"
+    path = tmp_path / finished["file_path"]
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == finished["sha256"]
+    episode = read_episode(path)
+    assert len(episode.t_s) == finished["frame_count"] > 30
+    moved = np.linalg.norm(episode.ee_pos[-1, 0] - episode.ee_pos[0, 0])
+    assert moved > 0.03, "the commanded motion is in the recording"
+    assert episode.commands, "received commands are recorded with their seq"
+
+
+def test_commands_from_another_session_never_reach_the_robot(
+    shard: Shard, redis_client: redis.Redis
+) -> None:
+    rid = "s00-r000"
+    _start(redis_client, shard, rid, session="owner")
+    before = shard.world.frame(0).target_pos.copy()
+    _command(
+        redis_client, rid, seq=1, session="intruder", kind="target", pos=(before + 0.1).tolist()
+    )
+    _ticks(shard, 3)
+    assert np.allclose(shard.world.frame(0).target_pos, before)
+    assert shard.by_id[rid].rejected == 1
+
+
+def test_non_finite_and_misshapen_commands_are_refused_with_a_reason(
+    shard: Shard, redis_client: redis.Redis
+) -> None:
+    rid = "s00-r000"
+    _start(redis_client, shard, rid)
+    before = shard.world.frame(0).target_pos.copy()
+    _command(
+        redis_client,
+        rid,
+        seq=1,
+        session="S1",
+        kind="target",
+        pos=[[float("nan"), 0, 1], [0.4, -0.2, 1.0]],
+    )
+    _ticks(shard, 2)
+    assert "non-finite" in (shard.by_id[rid].last_error or "")
+    _command(redis_client, rid, seq=2, session="S1", kind="target", pos=[1, 2, 3])
+    _ticks(shard, 2)
+    assert "shape" in (shard.by_id[rid].last_error or "")
+    assert np.allclose(shard.world.frame(0).target_pos, before)
+    assert shard.by_id[rid].rejected == 2
+
+
+def test_state_is_published_with_the_last_applied_seq(
+    shard: Shard, redis_client: redis.Redis
+) -> None:
+    rid = "s00-r001"
+    pubsub = redis_client.pubsub(ignore_subscribe_messages=True)
+    pubsub.subscribe(bus.state_channel(rid))
+    time.sleep(0.05)
+    _start(redis_client, shard, rid)
+    target = shard.world.frame(1).target_pos.copy()
+    _command(
+        redis_client, rid, seq=41, session="S1", kind="target", pos=target.tolist(), t_client=1234.5
+    )
+    _ticks(shard, 3)
+    states = []
+    deadline = time.monotonic() + 1.0
+    while time.monotonic() < deadline:
+        # None also stands for the (ignored) subscribe confirmation: keep reading.
+        message = pubsub.get_message(timeout=0.05)
+        if message is not None:
+            states.append(bus.unpack(message["data"]))
+    pubsub.close()
+    assert states and states[-1]["seq"] == 41 and states[-1]["t_client"] == 1234.5
+    assert states[-1]["state"] == "teleop" and len(states[-1]["ee_pos"]) == 6
+
+
+@pytest.mark.slow
+def test_shard_killed_mid_episode_is_recovered_on_restart(
+    redis_url: str, redis_client: redis.Redis, tmp_path: Path
+) -> None:
+    env = {
+        **os.environ,
+        "DFACTORY_REDIS_URL": redis_url,
+        "DFACTORY_STORAGE_DIR": str(tmp_path),
+        "MUJOCO_GL": "egl",
+    }
+    argv = [sys.executable, "-m", "backend.cli", "fleet", "--robots", "1", "--shard", "0"]
+    proc = subprocess.Popen(argv, env=env)
+    try:
+        deadline = time.monotonic() + 60
+        while not redis_client.hexists(bus.ROBOTS_KEY, "s00-r000"):
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.1)
+        _control(redis_client, "s00-r000", "assign", task="pick_place", session="S", seed=1)
+        _control(redis_client, "s00-r000", "start_episode", session="S", episode_id="crashed1")
+        time.sleep(7.0)  # longer than the recorder's longest chunk (5 s of episode time)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        partials = list(tmp_path.rglob("*.mcap.partial"))
+        assert [p.name for p in partials] == ["crashed1.mcap.partial"]
+        proc = subprocess.Popen(argv, env=env)
+        deadline = time.monotonic() + 60
+        while "episode_recovered" not in [k for k, _ in _events(redis_client)]:
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.1)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    recovered = next(body for kind, body in _events(redis_client) if kind == "episode_recovered")
+    assert recovered["episode_id"] == "crashed1"
+    assert recovered["metadata"]["robot"] == "s00-r000"
+    episode = read_episode(tmp_path / recovered["file_path"])
+    assert 0 < len(episode.t_s) == recovered["frame_count"] <= 7.5 * 50
+    assert not list(tmp_path.rglob("*.mcap.partial"))
