@@ -5,7 +5,10 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
 
+import redis
+import redis.asyncio as aioredis
 from fastapi import FastAPI
 from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
@@ -13,15 +16,51 @@ from fastapi.staticfiles import StaticFiles
 from backend import __version__
 from backend.auth.router import router as auth_router
 from backend.config import Settings, get_settings
+from backend.datasets.router import router as datasets_router
 from backend.db import make_engine, make_session_factory
+from backend.episodes.ingest import EventConsumer
+from backend.episodes.router import router as episodes_router
 from backend.fleet.router import router as fleet_router
 from backend.health.router import router as health_router
+from backend.jobs.router import router as jobs_router
 from backend.kit.errors import install_error_handlers
 from backend.kit.redis import connect
+from backend.queue.matcher import Matcher
+from backend.queue.router import router as queue_router
+from backend.queue.signals import notify_user
+from backend.teleop.hub import Hub
+from backend.teleop.router import router as teleop_router
+from backend.teleop.router import ws_router as teleop_ws_router
 
 WEBUI_DIR = Path(__file__).resolve().parent.parent / "webui"
 # Every API router, in one place so the role-matrix test walks exactly what is served.
-API_ROUTERS = (health_router, auth_router, fleet_router)
+API_ROUTERS = (
+    health_router,
+    auth_router,
+    fleet_router,
+    queue_router,
+    teleop_router,
+    episodes_router,
+    jobs_router,
+    datasets_router,
+)
+
+
+def notify_tutor(client: redis.Redis, kind: str, body: dict[str, Any]) -> None:
+    """Tell the tutor's socket that their episode started or was registered."""
+    tutor = body.get("tutor_id")
+    if tutor is None or kind not in ("episode_started", "episode_finished"):
+        return
+    notify_user(
+        client,
+        int(tutor),
+        {
+            "type": "episode",
+            "status": "started" if kind == "episode_started" else "finished",
+            "episode_id": body.get("episode_id"),
+            "outcome": body.get("outcome"),
+        },
+    )
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -37,9 +76,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.session_factory = make_session_factory(engine)
         app.state.redis = connect(settings.require_redis_url())
         app.state.celery = make_celery(settings.require_redis_url())
+        app.state.aioredis = aioredis.Redis.from_url(settings.require_redis_url())
+        app.state.hub = Hub(app.state.aioredis)
+        await app.state.hub.start()
+        app.state.matcher = Matcher(app.state.redis, app.state.session_factory, settings)
+        app.state.matcher.start()
+        app.state.events = EventConsumer(
+            app.state.redis,
+            app.state.session_factory,
+            settings.storage_dir,
+            listener=lambda kind, body: notify_tutor(app.state.redis, kind, body),
+        )
+        app.state.events.start()
         try:
             yield
         finally:
+            app.state.events.stop()
+            app.state.matcher.stop()
+            await app.state.hub.close()
+            await app.state.aioredis.aclose()
             app.state.redis.close()
             engine.dispose()
 
@@ -50,7 +105,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     install_error_handlers(app)
-    for router in API_ROUTERS:
+    for router in (*API_ROUTERS, teleop_ws_router):
         app.include_router(router)
 
     if WEBUI_DIR.is_dir():

@@ -23,3 +23,49 @@ def bench_fleet(
     from sim_fleet.bench import run_fleet_benchmark
 
     typer.echo(json.dumps(run_fleet_benchmark(robots, seconds, task)))
+
+
+@bench_app.command("vn")
+def bench_vn(
+    episodes: Annotated[int, typer.Option(help="synthetic 50 Hz demonstrations")] = 100,
+    seed: Annotated[int, typer.Option(help="seed of the synthetic operators")] = 0,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Velocity normalization: pure frame selection, and the whole dataset job on MCAP files."""
+    from workers.datasets.bench import benchmark_vn_job
+    from workers.vn import benchmark_pure_vn
+
+    pure = benchmark_pure_vn(episodes, seed=seed)
+    job = benchmark_vn_job(episodes, seed=seed)
+    typer.echo(
+        json.dumps(
+            {
+                "episodes": episodes,
+                "pure_x_realtime": pure["pure_x_realtime"],
+                "job_x_realtime": job["job_x_realtime"],
+                "pure": pure,
+                "job": job,
+            }
+        )
+    )
+
+
+@bench_app.command("teleop")
+def bench_teleop(
+    sessions: Annotated[int, typer.Option(help="bot tutors, one robot each")] = 100,
+    seconds: Annotated[float, typer.Option(help="wall seconds the bots drive")] = 60.0,
+    task: Annotated[str, typer.Option(help="task every bot queues for")] = "pick_place",
+    url: Annotated[
+        str | None, typer.Option(help="use this running stack instead of a private one")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="seed of the bots' styles")] = 0,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Bot tutors teleoperating through the public protocol: latency, throughput, losses."""
+    from backend.bots.bench import run_teleop_benchmark
+
+    typer.echo(json.dumps(run_teleop_benchmark(sessions, seconds, task=task, url=url, seed=seed)))

@@ -124,6 +124,53 @@ def fleet_check(
 
 
 @app.command()
+def bot(
+    count: Annotated[int, typer.Option(help="bot tutors to run", min=1)] = 1,
+    task: Annotated[str, typer.Option(help="task the bots queue for")] = "pick_place",
+    url: Annotated[
+        str | None, typer.Option(help="the API (default http://DFACTORY_HOST:DFACTORY_PORT)")
+    ] = None,
+    episodes: Annotated[
+        int | None, typer.Option(help="episodes per bot (default 1, or unlimited with --seconds)")
+    ] = None,
+    seconds: Annotated[float | None, typer.Option(help="stop after this many wall seconds")] = None,
+    seed: Annotated[int, typer.Option(help="seed of the bots' operator styles")] = 0,
+    auth: Annotated[str, typer.Option(help="log in with 'password' or per-run 'token's")] = (
+        "password"
+    ),
+) -> None:
+    """Run scripted bot tutors (bot-000, …) that teleoperate through the public protocol."""
+    from backend.bots.runner import run_bot_tutors
+    from sim_fleet.tasks import UnknownTaskError, get_task
+
+    try:
+        settings = load_settings()
+        check_database(settings)
+        get_task(task)
+    except PreflightError as exc:
+        _fail(exc)
+    except UnknownTaskError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    if auth not in ("password", "token"):
+        typer.echo(f"error: --auth {auth!r}; expected 'password' or 'token'", err=True)
+        raise typer.Exit(2)
+    summary = run_bot_tutors(
+        settings.database_url,
+        settings.secret_key,
+        url or f"http://{settings.host}:{settings.port}",
+        count=count,
+        task=task,
+        episodes=episodes if episodes is not None or seconds is not None else 1,
+        duration_s=seconds,
+        seed=seed,
+        auth="token" if auth == "token" else "password",
+    )
+    typer.echo(json.dumps(summary))
+    raise typer.Exit(0 if summary["errors"] == 0 else 1)
+
+
+@app.command()
 def migrate(
     revision: Annotated[str, typer.Argument(help="target revision")] = "head",
 ) -> None:

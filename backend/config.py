@@ -45,6 +45,10 @@ class Settings(BaseSettings):
     login_attempts_per_minute: int = Field(default=10, ge=1)
     cookie_secure: bool = False
     heartbeat_timeout_s: float = Field(default=3.0, gt=0)
+    queue_grace_s: float = Field(
+        default=30.0, ge=0, description="a disconnected tutor keeps their place this long"
+    )
+    teleop_commands_per_s: float = Field(default=120.0, gt=0)
     job_stale_after_s: float = Field(
         default=120.0, gt=0, description="a job whose heartbeat is older is re-queued"
     )

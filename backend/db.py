@@ -97,5 +97,8 @@ def session_scope(factory: sessionmaker[Session]) -> Iterator[Session]:
 def import_all_models() -> None:
     """Import every domain's models so ``Base.metadata`` is complete (Alembic, tests)."""
     import backend.auth.models
+    import backend.datasets.models
     import backend.episodes.models
-    import backend.fleet.models  # noqa: F401
+    import backend.fleet.models
+    import backend.jobs.models
+    import backend.queue.models  # noqa: F401

@@ -120,7 +120,7 @@ def encode_event(kind: str, **fields: Any) -> dict[str, bytes]:
     return {"kind": kind.encode(), "body": orjson.dumps(fields)}
 
 
-def decode_event(fields: dict[bytes, bytes]) -> tuple[str, dict[str, Any]]:
+def decode_event(fields: Mapping[Any, Any]) -> tuple[str, dict[str, Any]]:
     return fields[b"kind"].decode(), orjson.loads(fields[b"body"])
 
 

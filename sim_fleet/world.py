@@ -11,6 +11,7 @@ Commands from outside go through `apply_command`, which validates them first (se
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
@@ -39,13 +40,15 @@ def _arm_index(arm: int | str) -> int:
 class _RobotViews:
     """Numpy views into one MjData that the per-tick copy reads, made once."""
 
-    def __init__(self, d: mujoco.MjData, n_robot_dofs: int, sites: slice, jac: np.ndarray) -> None:
+    def __init__(self, d: mujoco.MjData, n_robot_joints: int, sites: slice) -> None:
+        self.data = d
         self.qpos = d.qpos
-        self.qvel_robot = d.qvel[:n_robot_dofs]
+        # Robot joints come first, each with one qpos, one dof and one row of xaxis.
+        self.qvel_robot = d.qvel[:n_robot_joints]
         self.site_xpos = d.site_xpos[sites]
         self.site_xmat = d.site_xmat[sites]
-        # jac is (2, 6, nv); mj_jacSite writes the linear and angular rows in place.
-        self.jacobians = [(jac[a, :3], jac[a, 3:]) for a in range(2)]
+        self.xaxis = d.xaxis[:n_robot_joints]
+        self.xanchor = d.xanchor[:n_robot_joints]
 
 
 class World:
@@ -63,7 +66,9 @@ class World:
         controller: the batched control state.
         joint_names: names of the robot joints in RobotFrame.qpos order.
         object_names: names of the graspable objects in RobotFrame.object_pos order.
+        camera_names: the model's cameras (head and both wrists), for renderers.
         substeps: physics steps per control tick.
+        tasks: the task each robot was last reset for (None when reset without one).
     """
 
     def __init__(
@@ -81,15 +86,7 @@ class World:
             raise ValueError(
                 f"control period {period_s} s is not a whole number of {timestep_s} s steps"
             )
-        base = config or ControllerConfig()
-        self.config = ControllerConfig(
-            control_hz=control_hz,
-            deadman_s=base.deadman_s,
-            ik_damping=base.ik_damping,
-            ik_iterations=base.ik_iterations,
-            workspace_lower=base.workspace_lower,
-            workspace_upper=base.workspace_upper,
-        )
+        self.config = dataclasses.replace(config or ControllerConfig(), control_hz=control_hz)
         self.n_robots = n_robots
         self.control_hz = control_hz
         self.model = model.build_model(timestep_s)
@@ -97,6 +94,7 @@ class World:
         self.controller = FleetController(n_robots, self.config)
         self.joint_names = model.joint_names()
         self.object_names = workcell.OBJECT_NAMES
+        self.camera_names = model.CAMERA_NAMES
         self.tasks: list[Task | None] = [None] * n_robots
         self._index_model()
         k, m = n_robots, self.model
@@ -108,29 +106,29 @@ class World:
         self._ee_mat = np.zeros((k, 2, 9))
         self._ee_quat = np.tile(_UP, (k, 2, 1))
         self._gripper_open = np.ones((k, 2))
-        self._jac_full = np.zeros((k, 2, 6, m.nv))
+        self._xaxis = np.zeros((k, self._n_robot_q, 3))
+        self._xanchor = np.zeros((k, self._n_robot_q, 3))
         self._ctrl = np.zeros((k, m.nu))
-        self._views = [
-            _RobotViews(d, self._n_robot_q, self._site_slice, self._jac_full[i])
-            for i, d in enumerate(self.datas)
-        ]
+        self._views = [_RobotViews(d, self._n_robot_q, self._site_slice) for d in self.datas]
         for i in range(n_robots):
             self.reset(i)
 
     def _index_model(self) -> None:
         m = self.model
         joint_ids = [m.joint(name).id for name in self.joint_names]
-        self._robot_qadr = np.array([m.jnt_qposadr[j] for j in joint_ids])
-        self._robot_dadr = np.array([m.jnt_dofadr[j] for j in joint_ids])
-        # Robot joints come first in the tree, so their qpos/qvel are contiguous slices.
-        if not np.array_equal(self._robot_qadr, np.arange(len(joint_ids))):
+        # Robot joints come first in the tree, one qpos and one dof each, so their qpos,
+        # qvel, xaxis and xanchor are leading slices.
+        first = np.arange(len(joint_ids))
+        qadr = [m.jnt_qposadr[j] for j in joint_ids]
+        dadr = [m.jnt_dofadr[j] for j in joint_ids]
+        if not (np.array_equal(joint_ids, first) and np.array_equal(qadr, first)):
             raise RuntimeError("robot joints must come first in the model")
+        if not np.array_equal(dadr, first):
+            raise RuntimeError("robot joints must have one dof each")
         self._n_robot_q = len(joint_ids)
         arm_joints = [[m.joint(f"{a}_{j}").id for j in model.ARM_JOINTS] for a in ARMS]
         self._arm_qadr = np.array([[m.jnt_qposadr[j] for j in arm] for arm in arm_joints])
-        self._arm_dadr = [
-            slice(m.jnt_dofadr[arm[0]], m.jnt_dofadr[arm[0]] + 6) for arm in arm_joints
-        ]
+        self._arm_jnt = np.array(arm_joints)
         finger_joints = [[m.joint(f"{a}_{j}").id for j in model.FINGER_JOINTS] for a in ARMS]
         self._finger_qadr = np.array([[m.jnt_qposadr[j] for j in arm] for arm in finger_joints])
         self._arm_act = np.array(
@@ -191,7 +189,6 @@ class World:
         self._ctrl[i, self._arm_act] = home
         self._ctrl[i, self._gripper_act] = self._gripper_ctrl(np.ones(2))
         d.ctrl[:] = self._ctrl[i]
-        d.time = 0.0
         mujoco.mj_forward(m, d)
         self._read_robot(i)
         self._finish_read()
@@ -242,7 +239,7 @@ class World:
             InvalidCommandError: when the command is refused; the robot is not affected.
         """
         if isinstance(command, RobotCommand):
-            checked = validate_command(command)
+            checked = validate_command(command)  # returns at once if parse_command made it
         else:
             checked = parse_command(command)
         self.controller.apply(i, checked, self.datas[i].time)
@@ -275,7 +272,10 @@ class World:
 
     def step(self) -> None:
         """Advance every robot by one control period: IK, then the physics substeps."""
-        jac = np.stack([self._jac_full[:, a, :, self._arm_dadr[a]] for a in range(2)], axis=1)
+        # Arm joints are hinges: the Jacobian follows from their axes and anchors.
+        jac = ik.hinge_jacobian(
+            self._xaxis[:, self._arm_jnt], self._xanchor[:, self._arm_jnt], self._ee_pos
+        )
         q_meas = self._qpos[:, self._arm_qadr]
         q_cmd = self.controller.update(self._time, q_meas, self._ee_pos, self._ee_quat, jac)
         self._ctrl[:, self._arm_act] = q_cmd
@@ -296,16 +296,16 @@ class World:
         return closed + opening * (model.FINGER_TRAVEL_M - closed)
 
     def _read_robot(self, i: int) -> None:
-        """Copy robot i's measured state and Jacobians into the batch arrays."""
-        views = self._views[i]
-        self._time[i] = self.datas[i].time
-        self._qpos[i] = views.qpos
-        self._qvel[i] = views.qvel_robot
-        self._ee_pos[i] = views.site_xpos
-        self._ee_mat[i] = views.site_xmat
-        m, d = self.model, self.datas[i]
-        for site, (jacp, jacr) in zip(self._site_ids, views.jacobians, strict=True):
-            mujoco.mj_jacSite(m, d, jacp, jacr, site)
+        """Copy robot i's measured state and joint axes into the batch arrays."""
+        v = self._views[i]
+        d = v.data
+        self._time[i] = d.time
+        self._qpos[i] = v.qpos
+        self._qvel[i] = v.qvel_robot
+        self._ee_pos[i] = v.site_xpos
+        self._ee_mat[i] = v.site_xmat
+        self._xaxis[i] = v.xaxis
+        self._xanchor[i] = v.xanchor
 
     def _finish_read(self) -> None:
         """Derive batched quantities (orientations, gripper openings) after reading robots."""

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -14,6 +18,7 @@ from sqlalchemy.orm import Session
 from backend import migrate
 from backend.config import Settings
 from backend.db import make_engine, make_session_factory
+from sim_fleet import bus
 from tests.services import ApiServer, postgres_cluster, redis_server
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -66,9 +71,16 @@ def any_database_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
 
 @pytest.fixture()
 def database_url(tmp_path: Path) -> str:
-    """A migrated SQLite database (most tests; the migration tests cover PostgreSQL)."""
+    """A migrated SQLite database with the built-in tasks (the migration tests cover PostgreSQL)."""
+    from backend.db import session_scope
+    from backend.seed import seed_tasks
+
     url = f"sqlite:///{tmp_path / 'test.db'}"
     migrate.upgrade(url)
+    engine = make_engine(url)
+    for session in session_scope(make_session_factory(engine)):
+        seed_tasks(session)
+    engine.dispose()
     return url
 
 
@@ -96,6 +108,33 @@ def settings(database_url: str, redis_url: str, tmp_path: Path) -> Settings:
 def api(settings: Settings, redis_client: redis.Redis) -> Iterator[ApiServer]:
     with ApiServer(settings) as server:
         yield server
+
+
+@pytest.fixture()
+def fleet(settings: Settings, redis_client: redis.Redis) -> Iterator[subprocess.Popen[bytes]]:
+    """A real fleet shard process with two robots, sharing the API's storage and Redis."""
+    env = {
+        **os.environ,
+        "DFACTORY_REDIS_URL": str(settings.redis_url),
+        "DFACTORY_STORAGE_DIR": str(settings.storage_dir),
+        "MUJOCO_GL": "egl",
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "backend.cli", "fleet", "--robots", "2", "--shard", "0"], env=env
+    )
+    deadline = time.monotonic() + 60
+    while redis_client.hlen(bus.ROBOTS_KEY) < 2:
+        if time.monotonic() > deadline or proc.poll() is not None:
+            proc.kill()
+            raise RuntimeError("fleet shard did not register its robots")
+        time.sleep(0.05)
+    yield proc
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 @pytest.fixture()

@@ -2,19 +2,29 @@
 
 Delivery is at-least-once: tasks are acknowledged late, re-queued when their worker dies,
 and prefetched one at a time so a crash strands at most the job in hand. Job bodies are
-idempotent (keyed by job id), which makes a re-delivery harmless.
+idempotent (keyed by job id), which makes a re-delivery harmless: the ``job`` row, not the
+broker, says whether a job still has to run (see ``backend.jobs.lifecycle``).
+
+A worker whose main process is killed outright leaves its message unacknowledged until the
+broker's visibility timeout; the reconciler thread each worker runs (started on
+``worker_ready``) re-queues such jobs as soon as their heartbeat goes stale.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 from celery import Celery
+from celery.signals import worker_ready, worker_shutdown
 
 from backend.config import get_settings
+
+TASK_MODULES = ["workers.tasks.velocity_normalization"]
 
 
 def make_celery(broker_url: str | None = None) -> Celery:
     url = broker_url or get_settings().require_redis_url()
-    app = Celery("dfactory", broker=url, backend=None, include=[])
+    app = Celery("dfactory", broker=url, backend=None, include=TASK_MODULES)
     app.conf.update(
         task_acks_late=True,
         task_reject_on_worker_lost=True,
@@ -35,3 +45,17 @@ def make_celery(broker_url: str | None = None) -> Celery:
 
 
 app = make_celery()
+
+
+@worker_ready.connect
+def _start_reconciler(sender: Any = None, **_: Any) -> None:
+    from workers.reconciler import start_reconciler
+
+    start_reconciler(app)
+
+
+@worker_shutdown.connect
+def _stop_reconciler(sender: Any = None, **_: Any) -> None:
+    from workers.reconciler import stop_reconciler
+
+    stop_reconciler()

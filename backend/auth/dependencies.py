@@ -14,10 +14,11 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
+from starlette.requests import HTTPConnection
 
 from backend.auth import service
 from backend.auth.models import Role, User, UserSession
-from backend.dependencies import get_db
+from backend.dependencies import SessionDep
 from backend.kit.errors import Forbidden, NotAuthenticated
 
 SESSION_COOKIE = "dfactory_session"
@@ -32,15 +33,18 @@ class Principal:
     session: UserSession | None  # None when authenticated by API token
 
 
-def _bearer(request: Request) -> str | None:
+def _bearer(request: HTTPConnection) -> str | None:
     header = request.headers.get("authorization", "")
     scheme, _, value = header.partition(" ")
     if scheme.lower() == "bearer" and value:
         return value.strip()
+    if request.scope["type"] == "websocket":
+        # Browsers cannot set headers on a WebSocket handshake; scripts may pass ?token=.
+        return request.query_params.get("token") or None
     return None
 
 
-def resolve_principal(db: Session, request: Request, *, check_csrf: bool) -> Principal:
+def resolve_principal(db: Session, request: HTTPConnection, *, check_csrf: bool) -> Principal:
     """Authenticate a request (HTTP or WebSocket handshake).
 
     Raises:
@@ -59,7 +63,13 @@ def resolve_principal(db: Session, request: Request, *, check_csrf: bool) -> Pri
         if resolved is None:
             raise NotAuthenticated("session expired or revoked; log in again")
         user, row = resolved
-        if check_csrf and request.method not in SAFE_METHODS:
+        if request.scope["type"] == "websocket":
+            # Cookies ride along on cross-site WebSocket handshakes: the Origin must be ours.
+            origin = request.headers.get("origin", "")
+            host = request.headers.get("host", "")
+            if origin and origin.split("://", 1)[-1] != host:
+                raise Forbidden(f"WebSocket origin {origin!r} does not match host {host!r}")
+        elif check_csrf and request.scope.get("method") not in SAFE_METHODS:
             sent = request.headers.get(CSRF_HEADER, "")
             if not hmac.compare_digest(sent, row.csrf_token):
                 raise Forbidden(f"missing or wrong {CSRF_HEADER} header for a cookie session")
@@ -75,7 +85,7 @@ class RoleGuard:
     def __init__(self, *roles: Role) -> None:
         self.roles = frozenset(roles)
 
-    def __call__(self, request: Request, db: Annotated[Session, Depends(get_db)]) -> Principal:
+    def __call__(self, request: Request, db: SessionDep) -> Principal:
         principal = resolve_principal(db, request, check_csrf=True)
         user = principal.user
         if self.roles and Role.admin.value not in user.roles and not user.has_any_role(self.roles):

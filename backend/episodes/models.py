@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 import enum
 
-from sqlalchemy import JSON, BigInteger, ForeignKey, Integer, String
+from sqlalchemy import JSON, BigInteger, Float, ForeignKey, Integer, String
 from sqlalchemy.orm import Mapped, mapped_column
 
 from backend.db import Base, UTCDateTime, utcnow
@@ -49,3 +49,22 @@ class Episode(Base):
     summary: Mapped[dict[str, object]] = mapped_column(JSON, default=dict)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     deleted_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    # Admin trim window in [s] of episode time; the file itself is never rewritten.
+    trim_start_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    trim_end_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    session_id: Mapped[str | None] = mapped_column(String(36), nullable=True, index=True)
+
+
+class SubtaskMarker(Base):
+    """A subtask completion: pressed by the tutor or detected from the sim state."""
+
+    __tablename__ = "subtask_marker"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    episode_id: Mapped[str] = mapped_column(
+        ForeignKey("episode.id", ondelete="CASCADE"), index=True
+    )
+    name: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    index: Mapped[int] = mapped_column(Integer, default=0)
+    t_s: Mapped[float] = mapped_column(Float)
+    source: Mapped[str] = mapped_column(String(16), default="tutor")

@@ -7,8 +7,9 @@ msgpack) into a checked `RobotCommand` or raises `InvalidCommandError` with the 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -53,18 +54,22 @@ class RobotCommand:
     gripper: np.ndarray | None = None
     joints: np.ndarray | None = None
     active: np.ndarray | None = None
+    # Set by `parse_command` only, so a command is not validated twice on its way in.
+    _checked: bool = field(default=False, repr=False, compare=False)
 
 
 def _as_array(name: str, value: Any) -> np.ndarray:
     shape = COMMAND_FIELDS[name]
-    dtype = bool if name == "active" else float
+    dtype = bool if name == "active" else np.float64
     try:
-        array = np.asarray(value, dtype=dtype)
+        # A copy, so later changes to the caller's buffer cannot reach the controller.
+        array = np.array(value, dtype=dtype)
     except (TypeError, ValueError) as exc:
         raise InvalidCommandError(f"{name}: expected numbers of shape {shape}") from exc
     if array.shape != shape:
         raise InvalidCommandError(f"{name}: expected shape {shape}, got {array.shape}")
-    if dtype is float and not np.all(np.isfinite(array)):
+    # Python's per-element check is cheaper than numpy's for a dozen numbers.
+    if dtype is np.float64 and not all(map(math.isfinite, array.ravel().tolist())):
         raise InvalidCommandError(f"{name}: contains a non-finite number (NaN or inf)")
     return array
 
@@ -75,10 +80,10 @@ def validate_command(command: RobotCommand) -> RobotCommand:
     Raises:
         InvalidCommandError: with the reason when the command is refused.
     """
+    if command._checked:
+        return command
     fields = {
-        name: getattr(command, name)
-        for name in COMMAND_FIELDS
-        if getattr(command, name) is not None
+        name: value for name in COMMAND_FIELDS if (value := getattr(command, name)) is not None
     }
     return parse_command(fields)
 
@@ -91,32 +96,36 @@ def parse_command(payload: Mapping[str, Any]) -> RobotCommand:
             joints (2, 6), active (2,); values are nested sequences or arrays.
 
     Returns:
-        The validated command, quaternions normalized to unit length.
+        The validated command (its arrays are copies), quaternions normalized to unit length.
 
     Raises:
         InvalidCommandError: on an unknown key, a wrong shape, a non-finite number, a zero
             quaternion, a gripper value outside [0, 1], joints mixed with a pose target, or an
             empty command.
     """
-    if not isinstance(payload, Mapping):
-        raise InvalidCommandError("command must be a mapping")
-    unknown = sorted(set(payload) - set(COMMAND_FIELDS))
-    if unknown:
+    try:
+        keys = payload.keys()
+    except AttributeError:
+        raise InvalidCommandError("command must be a mapping") from None
+    if not COMMAND_FIELDS.keys() >= keys:
+        unknown = sorted(keys - COMMAND_FIELDS.keys())
         raise InvalidCommandError(
             f"unknown field(s) {unknown}; valid fields are {sorted(COMMAND_FIELDS)}"
         )
     fields = {name: _as_array(name, value) for name, value in payload.items()}
-    if not fields.keys() - {"active"}:
+    if len(fields) == ("active" in fields):
         raise InvalidCommandError("empty command: give at least one of pos, quat, gripper, joints")
     if "joints" in fields and ("pos" in fields or "quat" in fields):
         raise InvalidCommandError("joints cannot be combined with pos or quat")
-    if "quat" in fields:
-        norm = np.linalg.norm(fields["quat"], axis=-1, keepdims=True)
-        if np.any(norm < 1e-6):
+    quat = fields.get("quat")
+    if quat is not None:
+        norm = np.sqrt(np.einsum("ij,ij->i", quat, quat))
+        if norm.min() < 1e-6:
             raise InvalidCommandError("quat: a quaternion has zero length")
-        fields["quat"] = fields["quat"] / norm
-    if "gripper" in fields:
-        gripper = fields["gripper"]
-        if np.any((gripper < 0.0) | (gripper > 1.0)):
+        quat /= norm[:, None]
+    gripper = fields.get("gripper")
+    if gripper is not None:
+        low, high = gripper.tolist()
+        if not (0.0 <= low <= 1.0 and 0.0 <= high <= 1.0):
             raise InvalidCommandError(f"gripper: values must lie in [0, 1], got {gripper}")
-    return RobotCommand(**fields)
+    return RobotCommand(**fields, _checked=True)

@@ -141,22 +141,21 @@ class FleetController:
 
         Pose targets outside the workspace box are clamped and flagged in `clamped`.
         """
-        active = np.ones(2, dtype=bool) if command.active is None else command.active
+        # Index with a slice when both arms are addressed: the common case stays cheap.
+        arms: slice | np.ndarray = slice(None) if command.active is None else command.active
         if command.joints is not None:
             joints = np.clip(command.joints, self.joint_lower, self.joint_upper)
-            self.joint_target[i, active] = joints[active]
-            self.mode[i, active] = ArmMode.JOINT
-            self.clamped[i, active] = False
+            self.joint_target[i, arms] = joints[arms]
+            self.mode[i, arms] = ArmMode.JOINT
+            self.clamped[i, arms] = False
         if command.pos is not None:
-            pos, was_clamped = ik.clamp_to_box(
-                command.pos, self.workspace_lower, self.workspace_upper
-            )
-            self.target_pos[i, active] = pos[active]
-            self.clamped[i, active] = was_clamped[active]
+            pos = np.clip(command.pos, self.workspace_lower, self.workspace_upper)
+            self.target_pos[i, arms] = pos[arms]
+            self.clamped[i, arms] = (pos != command.pos).any(axis=1)[arms]
         if command.quat is not None:
-            self.target_quat[i, active] = command.quat[active]
+            self.target_quat[i, arms] = command.quat[arms]
         if command.pos is not None or command.quat is not None:
-            self.mode[i, active] = ArmMode.POSE
+            self.mode[i, arms] = ArmMode.POSE
         if command.gripper is not None:
             self.gripper_cmd[i] = command.gripper
         self.last_command_s[i] = t_s
@@ -200,7 +199,9 @@ class FleetController:
         Returns:
             (K, 2, 6) joint commands in [rad] (also stored in `q_cmd`).
         """
-        expired = ~self.holding & (t_s - self.last_command_s > self.config.deadman_s)
+        # The slack absorbs rounding of tick times, so silence of exactly deadman_s holds.
+        silence_s = t_s - self.last_command_s
+        expired = ~self.holding & (silence_s >= self.config.deadman_s - 1e-9)
         if np.any(expired):
             self.hold(expired, q_meas, ee_pos, ee_quat)
         q_pose, self.residual = ik.ik_joint_update(
@@ -217,11 +218,13 @@ class FleetController:
             damping=self.config.ik_damping,
             iterations=self.config.ik_iterations,
         )
-        q_joint = self.q_cmd + ik.limit_joint_step(self.joint_target - self.q_cmd, self.max_step)
         joint_mode = self.mode == ArmMode.JOINT
-        self.q_cmd = np.where(joint_mode[..., None], q_joint, q_pose)
-        # A joint-mode arm reports its current pose as its target, so a later command that
-        # sets only an orientation or only a position starts from where the arm is.
-        self.target_pos[joint_mode] = ee_pos[joint_mode]
-        self.target_quat[joint_mode] = ee_quat[joint_mode]
+        if np.any(joint_mode):
+            step = ik.limit_joint_step(self.joint_target - self.q_cmd, self.max_step)
+            q_pose[joint_mode] = self.q_cmd[joint_mode] + step[joint_mode]
+            # A joint-mode arm reports its current pose as its target, so a later command
+            # that sets only an orientation or only a position starts from where the arm is.
+            self.target_pos[joint_mode] = ee_pos[joint_mode]
+            self.target_quat[joint_mode] = ee_quat[joint_mode]
+        self.q_cmd = q_pose
         return self.q_cmd

@@ -131,6 +131,24 @@ def pose_error(
     )
 
 
+def hinge_jacobian(axes: np.ndarray, anchors: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Geometric Jacobian of a point moved by a chain of hinge joints.
+
+    Column j is (axis_j x (point - anchor_j), axis_j): the point's linear and angular
+    velocity per unit joint speed. Same as MuJoCo's mj_jacSite for hinge-only chains.
+
+    Args:
+        axes: (..., n, 3) joint axes in the world frame (MjData.xaxis).
+        anchors: (..., n, 3) joint anchors in [m] (MjData.xanchor).
+        point: (..., 3) the point in [m].
+
+    Returns:
+        (..., 6, n) Jacobian: rows 0-2 in [m/rad], rows 3-5 dimensionless.
+    """
+    linear = np.cross(axes, point[..., None, :] - anchors)
+    return np.swapaxes(np.concatenate([linear, axes], axis=-1), -1, -2)
+
+
 def dls_step(jac: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
     """Damped least squares: dq = J^T (J J^T + λ² I)^-1 e.
 
@@ -142,10 +160,12 @@ def dls_step(jac: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
     Returns:
         (..., n) joint step in [rad].
     """
-    jjt = jac @ np.swapaxes(jac, -1, -2)
-    jjt += (damping**2) * np.eye(jac.shape[-2])
+    jac_t = np.ascontiguousarray(np.swapaxes(jac, -1, -2))
+    jjt = jac @ jac_t
+    diagonal = np.einsum("...ii->...i", jjt)  # a writable view of the diagonals
+    diagonal += damping**2
     y = np.linalg.solve(jjt, err[..., None])
-    return (np.swapaxes(jac, -1, -2) @ y)[..., 0]
+    return (jac_t @ y)[..., 0]
 
 
 def limit_joint_step(dq: np.ndarray, max_step: np.ndarray) -> np.ndarray:

@@ -3,8 +3,10 @@
 Sonny (DF1 report, Fig. 3) is a stationary torso with a head and two 6-DoF arms of about
 900 mm reach (shoulder to grasp point) sized to lift 5 kg, each ending in a 1-DoF parallel-jaw
 gripper and a wrist camera; a third camera sits in the head. Geometry is primitives only so a
-physics step stays cheap. Arm joints are position servos; the two fingers of a gripper are
-coupled by an equality constraint and driven through one tendon by one actuator.
+physics step stays cheap. Arm joints are position servos. The two fingers of a gripper are
+driven by one actuator through a tendon on their mean opening and kept symmetric by a stiff
+synchronizing tendon on their difference; a spring tendon, unlike an equality constraint,
+adds no constraint rows, which keeps an idle robot's step free of the constraint solver.
 
 Joint layout per arm (zero configuration points the arm straight forward, +x):
 shoulder_yaw (z), shoulder_pitch (y, positive lowers the arm), elbow (y), forearm_roll (x),
@@ -19,8 +21,9 @@ import numpy as np
 from sim_fleet.frames import ARMS
 from sim_fleet.robot import workcell
 
-# Physics: a 5 ms step with implicitfast keeps the stiff servos and grasps stable while
-# needing only 4 substeps per 50 Hz control tick.
+# Physics: a 10 ms step with implicitfast keeps the servos, the grasps (pyramidal cones plus
+# noslip) and the 5 kg lift stable, and a 50 Hz control tick needs only 2 substeps, which
+# the fleet's CPU budget requires; 5 ms also works at twice the physics cost per tick.
 TIMESTEP_S = 0.01
 
 SHOULDER_Z = 1.05
@@ -40,6 +43,7 @@ ARM_JOINTS = (
     "wrist_roll",
 )
 FINGER_JOINTS = ("finger_a", "finger_b")
+CAMERA_NAMES = ("head_cam", "left_wrist_cam", "right_wrist_cam")
 FINGER_TRAVEL_M = 0.05  # per finger, so the jaw opens to 100 mm (the stop sits 2 mm beyond)
 GRIPPER_CTRL_CLOSED_M = -0.01  # squeezes past closed so a grasped object feels the full force
 
@@ -118,14 +122,17 @@ def _arm_mjcf(arm: str, side: float) -> str:
 </body>"""
 
 
-def _arm_actuation_mjcf(arm: str) -> tuple[str, str, str, str]:
-    """Tendon, equality and actuator MJCF of one arm."""
+def _arm_actuation_mjcf(arm: str) -> tuple[str, str, str]:
+    """Tendon and actuator MJCF of one arm."""
     p = f"{arm}_"
+    # The stiffness and the fingers' armature are paired: 2k/m keeps the synchronizing mode
+    # below the stability limit of a 10 ms step, and 5000 N/m holds a 5 kg grasp centred.
     tendon = (
         f'<fixed name="{p}gripper"><joint joint="{p}finger_a" coef="0.5"/>'
         f'<joint joint="{p}finger_b" coef="0.5"/></fixed>'
+        f'<fixed name="{p}finger_sync" stiffness="5000" damping="50" springlength="0 0">'
+        f'<joint joint="{p}finger_a" coef="1"/><joint joint="{p}finger_b" coef="-1"/></fixed>'
     )
-    equality = f'<joint joint1="{p}finger_a" joint2="{p}finger_b" polycoef="0 1 0 0 0"/>'
     servo_class = ("arm_big",) * 3 + ("arm_small",) * 3
     servos = "\n".join(
         f'<position name="{p}{j}" joint="{p}{j}" class="{c}" ctrlrange="{_vec(rng)}"/>'
@@ -135,7 +142,7 @@ def _arm_actuation_mjcf(arm: str) -> tuple[str, str, str, str]:
         f'<position name="{p}gripper" tendon="{p}gripper" class="gripper" '
         f'ctrlrange="{GRIPPER_CTRL_CLOSED_M} {FINGER_TRAVEL_M}"/>'
     )
-    return tendon, equality, servos, gripper
+    return tendon, servos, gripper
 
 
 def _head_camera_xyaxes(cam_pos: np.ndarray, look_at: np.ndarray) -> str:
@@ -157,8 +164,7 @@ def build_mjcf(timestep_s: float = TIMESTEP_S) -> str:
     arms = "\n".join(_arm_mjcf(arm, side) for arm, side in zip(ARMS, (1.0, -1.0), strict=True))
     actuation = [_arm_actuation_mjcf(arm) for arm in ARMS]
     tendons = "\n".join(a[0] for a in actuation)
-    equalities = "\n".join(a[1] for a in actuation)
-    actuators = "\n".join(f"{a[2]}\n{a[3]}" for a in actuation)
+    actuators = "\n".join(f"{a[1]}\n{a[2]}" for a in actuation)
     head_pos = np.array([0.08, 0.0, 1.42])
     head_xyaxes = _head_camera_xyaxes(head_pos, np.array([0.55, 0.0, workcell.TABLE_TOP_Z]))
     sc, sa = workcell.SCENE_CONTYPE, workcell.SCENE_CONAFFINITY
@@ -200,7 +206,7 @@ def build_mjcf(timestep_s: float = TIMESTEP_S) -> str:
       <position kp="400" forcerange="-50 50"/>
     </default>
     <default class="finger">
-      <joint type="slide" range="0 {FINGER_TRAVEL_M + 0.002}" armature="0.1" damping="60"/>
+      <joint type="slide" range="0 {FINGER_TRAVEL_M + 0.002}" armature="0.5" damping="60"/>
     </default>
     <!-- 80 N on the tendon squeezes each finger with 40 N: a 5 kg box needs 16 N at μ 1.5. -->
     <default class="gripper"><position kp="2500" forcerange="-80 80"/></default>
@@ -222,7 +228,6 @@ def build_mjcf(timestep_s: float = TIMESTEP_S) -> str:
     {workcell.workcell_mjcf()}
   </worldbody>
   <tendon>{tendons}</tendon>
-  <equality>{equalities}</equality>
   <actuator>{actuators}</actuator>
 </mujoco>
 """

@@ -12,6 +12,7 @@ Bot tutors and the fleet benchmark create one `ScriptedExpert` per robot and cal
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -136,46 +137,48 @@ class ScriptedExpert:
 
     @property
     def done(self) -> bool:
-        """Whether the script has run to its end."""
-        return bool(self._steps) and self._index >= len(self._steps)
+        """Whether the script has run to its end (False before the first frame)."""
+        return self._last_t_s is not None and self._index >= len(self._steps)
 
     def next_command(self, frame: RobotFrame) -> RobotCommand:
         """The command for this tick, given the robot's current frame."""
-        scene = Scene(frame, self.object_names)
         if self._last_t_s is None:
             self._pos = frame.ee_pos.copy()
             self._quat = frame.ee_quat.copy()
             self._home = (frame.ee_pos.copy(), frame.ee_quat.copy())
-            self._steps = build_script(self.task, scene, self._home)
+            self._steps = build_script(self.task, Scene(frame, self.object_names), self._home)
             self._step_started_s = frame.t_s
             dt = 0.0
         else:
             dt = max(0.0, frame.t_s - self._last_t_s)
         self._last_t_s = frame.t_s
         if self._index < len(self._steps):
-            self._advance(self._steps[self._index], scene, dt)
+            self._advance(self._steps[self._index], frame, dt)
         return RobotCommand(
             pos=self._pos.copy(), quat=self._quat.copy(), gripper=self._gripper.copy()
         )
 
-    def _advance(self, step: Step, scene: Scene, dt: float) -> None:
-        t = scene.frame.t_s
+    def _advance(self, step: Step, frame: RobotFrame, dt: float) -> None:
+        t, a = frame.t_s, step.arm
         if self._goal is None:
-            self._goal = (
-                step.goal(scene) if step.goal else (self._pos[step.arm], self._quat[step.arm])
-            )
+            if step.goal is None:
+                self._goal = (self._pos[a].copy(), self._quat[a].copy())
+            else:
+                self._goal = step.goal(Scene(frame, self.object_names))
             if step.gripper is not None:
-                self._gripper[step.arm] = step.gripper
+                self._gripper[a] = step.gripper
             self._step_started_s = t
         goal_pos, goal_quat = self._goal
-        a = step.arm
-        self._pos[a] = _toward(self._pos[a], goal_pos, step.speed_m_s * self.speed * dt)
-        self._quat[a] = _turn_toward(self._quat[a], goal_quat, TURN_RAD_S * self.speed * dt)
-        at_goal = np.allclose(self._pos[a], goal_pos) and np.allclose(self._quat[a], goal_quat)
-        close = np.linalg.norm(scene.frame.ee_pos[a] - goal_pos) < step.tolerance_m
-        distance = np.linalg.norm(goal_pos - scene.frame.ee_pos[a])
-        budget_s = 2.0 + 2.0 * (distance / (step.speed_m_s * self.speed)) + step.dwell_s
-        if at_goal and (close or t - self._step_started_s > budget_s):
+        speed_m_s = step.speed_m_s * self.speed
+        self._pos[a], moved_there = _toward(self._pos[a], goal_pos, speed_m_s * dt)
+        self._quat[a], turned_there = _turn_toward(
+            self._quat[a], goal_quat, TURN_RAD_S * self.speed * dt
+        )
+        if not (moved_there and turned_there):
+            return
+        distance = _norm(frame.ee_pos[a] - goal_pos)
+        budget_s = 2.0 + 2.0 * distance / speed_m_s + step.dwell_s
+        if distance < step.tolerance_m or t - self._step_started_s > budget_s:
             if self._reached_s is None:
                 self._reached_s = t
             if t - self._reached_s >= step.dwell_s / self.speed:
@@ -184,20 +187,50 @@ class ScriptedExpert:
                 self._reached_s = None
 
 
-def _toward(current: np.ndarray, goal: np.ndarray, max_step_m: float) -> np.ndarray:
+# Single-pose helpers in plain Python floats: numpy's per-call overhead dominates at this size.
+
+
+def _norm(vector: np.ndarray) -> float:
+    return math.sqrt(sum(v * v for v in vector.tolist()))
+
+
+def _toward(current: np.ndarray, goal: np.ndarray, max_step_m: float) -> tuple[np.ndarray, bool]:
+    """Step a (3,) position toward goal by at most max_step_m [m]; True once there."""
     delta = goal - current
-    dist = np.linalg.norm(delta)
-    return goal.copy() if dist <= max_step_m else current + delta * (max_step_m / dist)
+    dist = _norm(delta)
+    if dist <= max_step_m:
+        return goal, True
+    return current + delta * (max_step_m / dist), False
 
 
-def _turn_toward(current: np.ndarray, goal: np.ndarray, max_step_rad: float) -> np.ndarray:
-    err = ik.orientation_error(goal, current)
-    angle = np.linalg.norm(err)
+def _turn_toward(
+    current: np.ndarray, goal: np.ndarray, max_step_rad: float
+) -> tuple[np.ndarray, bool]:
+    """Turn a (4,) orientation toward goal by at most max_step_rad [rad]; True once there."""
+    gw, gx, gy, gz = goal.tolist()
+    cw, cx, cy, cz = current.tolist()
+    # r = goal * conj(current): the rotation still to go, in the world frame.
+    rw = gw * cw + gx * cx + gy * cy + gz * cz
+    rx = -gw * cx + gx * cw - gy * cz + gz * cy
+    ry = -gw * cy + gx * cz + gy * cw - gz * cx
+    rz = -gw * cz - gx * cy + gy * cx + gz * cw
+    if rw < 0.0:
+        rw, rx, ry, rz = -rw, -rx, -ry, -rz
+    sin_half = math.sqrt(rx * rx + ry * ry + rz * rz)
+    angle = 2.0 * math.atan2(sin_half, rw)
     if angle <= max_step_rad:
-        return goal.copy()
-    return ik.quat_normalize(
-        ik.quat_multiply(ik.rotvec_to_quat(err * (max_step_rad / angle)), current)
+        return goal, True
+    s = math.sin(max_step_rad / 2) / sin_half
+    qw, qx, qy, qz = math.cos(max_step_rad / 2), rx * s, ry * s, rz * s
+    turned = np.array(
+        [
+            qw * cw - qx * cx - qy * cy - qz * cz,
+            qw * cx + qx * cw + qy * cz - qz * cy,
+            qw * cy - qx * cz + qy * cw + qz * cx,
+            qw * cz + qx * cy - qy * cx + qz * cw,
+        ]
     )
+    return turned, False
 
 
 # ---------------------------------------------------------------------------- scripts
@@ -258,20 +291,18 @@ def handover_steps(name: str, place_xy: tuple[float, float]) -> list[Step]:
     left_steps = pick_and_place_steps(LEFT, name, (0.0, 0.0), workcell.TOTE)[:4]
     half_h = workcell.OBJECTS_BY_NAME[name].half_height_m
     handover_point = np.array([0.50, 0.0, CARRY_Z + 0.05])
-    side_grasp: dict[str, np.ndarray] = {}
+    # The right hand grips the lower half from the side, well below the left fingers.
+    below_centre = np.array([0.0, 0.0, -0.035])
 
     def present(scene: Scene) -> Pose:
         return handover_point.copy(), top_down_quat(0.0)
 
     def side_pregrasp(scene: Scene) -> Pose:
-        pos, _ = _object_pose(scene, name)
-        # Grip the lower half, well below the left fingers.
-        side_grasp["pos"] = np.array([pos[0], pos[1], pos[2] - 0.035])
-        return side_grasp["pos"] + np.array([0.0, -0.13, 0.0]), SIDE_QUAT.copy()
+        approach_from = np.array([0.0, -0.13, 0.0])
+        return scene.pos(name) + below_centre + approach_from, SIDE_QUAT.copy()
 
     def side_grasp_pose(scene: Scene) -> Pose:
-        pos, _ = _object_pose(scene, name)
-        return np.array([pos[0], pos[1], pos[2] - 0.035]), SIDE_QUAT.copy()
+        return scene.pos(name) + below_centre, SIDE_QUAT.copy()
 
     def left_retreat(scene: Scene) -> Pose:
         return scene.frame.ee_pos[LEFT] + np.array([0.0, 0.06, 0.10]), top_down_quat(0.0)
@@ -307,25 +338,37 @@ def _go_home(arm: int, home: Pose) -> Step:
 
 
 def build_script(task: Task, scene: Scene, home: Pose) -> list[Step]:
-    """The steps that solve `task` from the layout in `scene`; home is (2, 3), (2, 4)."""
-    in_play = task.objects_in_play(scene)
+    """The steps that solve `task` from the layout in `scene`; home is (2, 3), (2, 4).
+
+    Returns no steps when none of the task's objects is on the workcell.
+    """
+    destination = workcell.PACKING_BOX if task.name == "pack_items" else workcell.TOTE
+    # Objects already where they belong stay there (an expert may take over mid-episode).
+    placed = [n for n in task.objects_in_play(scene) if scene.inside(n, destination)]
+    to_move = [n for n in task.objects_in_play(scene) if n not in placed]
+    if not to_move:
+        return []
     steps: list[Step] = []
     if task.name == "pick_place":
-        steps += pick_and_place_steps(RIGHT, in_play[0], workcell.TOTE.center_xy, workcell.TOTE)
+        steps += pick_and_place_steps(RIGHT, to_move[0], workcell.TOTE.center_xy, workcell.TOTE)
         steps.append(_go_home(RIGHT, home))
     elif task.name == "pack_items":
         box = workcell.PACKING_BOX
         cx, cy = box.center_xy
         slots = [(cx + dx, cy + dy) for dx in (-0.06, 0.06) for dy in (-0.06, 0.06)]
+        for name in placed:
+            slots.remove(
+                min(slots, key=lambda s: np.linalg.norm(np.subtract(s, scene.pos(name)[:2])))
+            )
         # Nearest items first, each into the free slot closest to it.
-        order = sorted(in_play, key=lambda n: np.linalg.norm(scene.pos(n)[:2] - box.center_xy))
+        order = sorted(to_move, key=lambda n: np.linalg.norm(scene.pos(n)[:2] - box.center_xy))
         for name in order:
             slot = min(slots, key=lambda s: np.linalg.norm(np.subtract(s, scene.pos(name)[:2])))
             slots.remove(slot)
             steps += pick_and_place_steps(LEFT, name, slot, box)
         steps.append(_go_home(LEFT, home))
     elif task.name == "handover":
-        steps += handover_steps(in_play[0], workcell.TOTE.center_xy)
+        steps += handover_steps(to_move[0], workcell.TOTE.center_xy)
         steps += [_go_home(LEFT, home), _go_home(RIGHT, home)]
     else:
         raise ValueError(f"no script for task {task.name!r}")

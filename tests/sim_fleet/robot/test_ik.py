@@ -55,6 +55,10 @@ def test_site_jacobian_matches_finite_differences() -> None:
     mujoco.mj_comPos(m, d)
     jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
     mujoco.mj_jacSite(m, d, jacp, jacr, site)
+    # The batched hinge Jacobian the world uses agrees with MuJoCo's ...
+    hinge = ik.hinge_jacobian(d.xaxis[:6], d.xanchor[:6], d.site_xpos[site])
+    assert np.allclose(hinge, np.vstack([jacp[:, :6], jacr[:, :6]]), atol=1e-12)
+    # ... and both agree with finite differences of the grasp point.
     base = d.site_xpos[site].copy()
     eps = 1e-6
     for j in range(6):

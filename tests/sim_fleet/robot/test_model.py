@@ -38,8 +38,10 @@ def test_model_has_two_six_dof_arms_one_gripper_actuator_each_and_three_cameras(
         assert f"{arm}_gripper" in gripper_actuators
     assert m.nu == 2 * (6 + 1)
     cameras = {m.camera(i).name for i in range(m.ncam)}
-    assert cameras == {"head_cam", "left_wrist_cam", "right_wrist_cam"}
-    assert m.neq == 2  # one finger coupling per gripper
+    assert cameras == set(model.CAMERA_NAMES)
+    # Fingers are coupled by tendons: one drives their mean, one keeps them symmetric.
+    tendons = {m.tendon(i).name for i in range(m.ntendon)}
+    assert tendons == {f"{arm}_{t}" for arm in ARMS for t in ("gripper", "finger_sync")}
 
 
 def test_arm_links_never_collide_even_when_the_arms_cross() -> None:
@@ -57,6 +59,16 @@ def test_arm_links_never_collide_even_when_the_arms_cross() -> None:
         int(world.model.geom_bodyid[g]) for c in d.contact[: d.ncon] for g in (c.geom1, c.geom2)
     }
     assert not touching & robot_bodies
+
+
+def test_both_fingers_close_symmetrically_on_an_off_centre_object() -> None:
+    world = World(1)
+    world.reset(0)
+    frame = grasp_and_lift(world, arm=1, name="cube", xy=(0.50, -0.05), lift_m=0.10)
+    finger_a, finger_b = frame.qpos[14], frame.qpos[15]
+    assert abs(finger_a - finger_b) < 0.001
+    # The cube is 50 mm wide; the soft contacts give a few millimetres.
+    assert 2 * finger_a == pytest.approx(0.05, abs=0.008)
 
 
 def test_five_kg_payload_is_lifted_and_held() -> None:

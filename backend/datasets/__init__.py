@@ -1,0 +1,1 @@
+"""Training datasets built by jobs (velocity normalization), stored under the artifacts dir."""

@@ -1,0 +1,124 @@
+"""Dataset rules: which episodes a VN job reads, and the registry of published datasets."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from backend.datasets.models import Dataset
+from backend.datasets.schemas import VNJobParams
+from backend.episodes.models import Episode, EpisodeStatus
+from backend.fleet import service as fleet_service
+from backend.kit.errors import InvalidInput, NotFound
+from backend.kit.pagination import PageParams
+
+# Episodes a dataset may be built from: complete files, not discarded or deleted.
+USABLE_STATUSES = (EpisodeStatus.finished, EpisodeStatus.recovered)
+_FILTERS = ("tutor_id", "robot_id", "outcome", "started_after", "started_before", "limit")
+
+
+def prepare_vn_params(db: Session, params: VNJobParams) -> dict[str, Any]:
+    """Check a VN job's task and episode filter and resolve the filter to episode ids.
+
+    Returns the params to store on the job: the request with defaults filled in,
+    ``task_id``, a dataset ``name`` and ``episode_ids`` in start order.
+    Raises NotFound for an unknown task or episode ids that are not usable episodes of the
+    task, InvalidInput when the filter matches no episode.
+    """
+    task = fleet_service.get_task_by_name(db, params.task)
+    query = select(Episode.id).where(
+        Episode.task_id == task.id,
+        Episode.status.in_(USABLE_STATUSES),
+        Episode.deleted_at.is_(None),
+        Episode.file_path.is_not(None),
+    )
+    if params.episode_ids is not None:
+        query = query.where(Episode.id.in_(params.episode_ids))
+    if params.tutor_id is not None:
+        query = query.where(Episode.tutor_id == params.tutor_id)
+    if params.robot_id is not None:
+        query = query.where(Episode.robot_id == params.robot_id)
+    if params.outcome is not None:
+        query = query.where(Episode.outcome == params.outcome)
+    if params.started_after is not None:
+        query = query.where(Episode.started_at >= params.started_after)
+    if params.started_before is not None:
+        query = query.where(Episode.started_at < params.started_before)
+    query = query.order_by(Episode.started_at, Episode.id).limit(params.limit)
+    episode_ids = list(db.scalars(query))
+    usable = f"finished or recovered episodes of task {task.name!r} that have a file"
+    only_ids = all(getattr(params, name) is None for name in _FILTERS)
+    if params.episode_ids is not None and only_ids:
+        missing = sorted(set(params.episode_ids) - set(episode_ids))
+        if missing:
+            raise NotFound(
+                f"{len(missing)} of the episode_ids are not {usable}: {missing[:10]}",
+                detail={"field": "params.episode_ids", "missing": missing[:100]},
+            )
+    if not episode_ids:
+        given = params.model_dump(mode="json", include={"episode_ids", *_FILTERS})
+        raise InvalidInput(
+            f"the episode filter matches none of the {usable}",
+            detail={"filter": {k: v for k, v in given.items() if v is not None}},
+        )
+    stored = params.model_dump(mode="json")
+    stored.update(
+        task=task.name,
+        task_id=task.id,
+        name=params.name or f"{task.name} VN {stored['vn']['rate_hz']:g} Hz",
+        episode_ids=episode_ids,
+    )
+    return stored
+
+
+def register_dataset(
+    db: Session,
+    *,
+    dataset_id: str,
+    job_id: str,
+    name: str,
+    task_id: int,
+    episode_count: int,
+    frame_count: int,
+    path: str,
+    manifest: dict[str, Any],
+) -> Dataset:
+    """Insert the dataset of ``job_id``, or update it when the job published one before."""
+    dataset = db.scalar(select(Dataset).where(Dataset.job_id == job_id))
+    if dataset is None:
+        dataset = Dataset(id=dataset_id, job_id=job_id)
+        db.add(dataset)
+    dataset.name = name
+    dataset.task_id = task_id
+    dataset.episode_count = episode_count
+    dataset.frame_count = frame_count
+    dataset.path = path
+    dataset.manifest = manifest
+    db.flush()
+    return dataset
+
+
+def get_dataset(db: Session, dataset_id: str) -> Dataset:
+    """Raises NotFound when there is no dataset with that id."""
+    dataset = db.get(Dataset, dataset_id)
+    if dataset is None:
+        raise NotFound(f"no dataset with id {dataset_id!r}")
+    return dataset
+
+
+def list_datasets(
+    db: Session, page: PageParams, *, task: str | None = None, job_id: str | None = None
+) -> tuple[list[Dataset], int]:
+    """Datasets, newest first, optionally of one task (by name) or one job."""
+    query = select(Dataset)
+    if task is not None:
+        query = query.where(Dataset.task_id == fleet_service.get_task_by_name(db, task).id)
+    if job_id is not None:
+        query = query.where(Dataset.job_id == job_id)
+    total = db.scalar(select(func.count()).select_from(query.subquery())) or 0
+    rows = db.scalars(
+        query.order_by(Dataset.created_at.desc(), Dataset.id).limit(page.limit).offset(page.offset)
+    )
+    return list(rows), total

@@ -1,0 +1,103 @@
+"""Episode endpoints: search, detail, download, soft delete and trim."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, Query
+from fastapi.responses import FileResponse
+
+from backend.auth.dependencies import AdminOnly, AnyUser
+from backend.auth.models import Role
+from backend.dependencies import SessionDep, SettingsDep
+from backend.episodes import service
+from backend.episodes.schemas import EpisodePublic, EpisodesPublic, EpisodeTrim
+from backend.kit.errors import NotFound
+from backend.kit.pagination import PageParams, page_params
+
+router = APIRouter(prefix="/api", tags=["episodes"])
+Page = Annotated[PageParams, Depends(page_params)]
+STAFF_ROLES = {Role.admin.value, Role.labeler.value, Role.supervisor.value}
+
+
+def _sees_all(roles: list[str]) -> bool:
+    return bool(STAFF_ROLES.intersection(roles))
+
+
+@router.get("/episodes", response_model=EpisodesPublic)
+def list_episodes(
+    principal: AnyUser,
+    db: SessionDep,
+    page: Page,
+    task: str | None = None,
+    tutor_id: int | None = None,
+    robot_id: str | None = None,
+    outcome: Literal["success", "failure", "discard"] | None = None,
+    mode: Literal["teleop", "policy", "supervised"] | None = None,
+    status: Literal["recording", "finished", "recovered", "failed", "discarded"] | None = None,
+    started_after: Annotated[dt.datetime | None, Query(description="ISO 8601")] = None,
+    started_before: Annotated[dt.datetime | None, Query(description="ISO 8601")] = None,
+) -> EpisodesPublic:
+    """Tutors see their own episodes; labelers, supervisors and admins see every episode."""
+    if not _sees_all(principal.user.roles):
+        tutor_id = principal.user.id
+    items, total = service.list_episodes(
+        db,
+        service.EpisodeFilter(
+            task=task,
+            tutor_id=tutor_id,
+            robot_id=robot_id,
+            outcome=outcome,
+            mode=mode,
+            status=status,
+            started_after=started_after,
+            started_before=started_before,
+        ),
+        limit=page.limit,
+        offset=page.offset,
+    )
+    return EpisodesPublic(items=items, total=total)
+
+
+def _visible(principal: AnyUser, episode_tutor: int | None, episode_id: str) -> None:
+    if not _sees_all(principal.user.roles) and episode_tutor != principal.user.id:
+        raise NotFound(f"no episode with id {episode_id!r}")
+
+
+@router.get("/episodes/{episode_id}", response_model=EpisodePublic)
+def get_episode(episode_id: str, principal: AnyUser, db: SessionDep) -> EpisodePublic:
+    episode, _ = service.get_episode(db, episode_id)
+    _visible(principal, episode.tutor_id, episode_id)
+    return service.episode_public(db, episode_id)
+
+
+@router.get("/episodes/{episode_id}/file", response_class=FileResponse)
+def download_episode(
+    episode_id: str, principal: AnyUser, db: SessionDep, settings: SettingsDep
+) -> FileResponse:
+    """The MCAP file, streamed. Looked up by id: no client path ever reaches the filesystem."""
+    episode, _ = service.get_episode(db, episode_id)
+    _visible(principal, episode.tutor_id, episode_id)
+    path = service.episode_file(settings.storage_dir, episode)
+    return FileResponse(
+        path,
+        media_type="application/x-mcap",
+        filename=f"{episode.id}.mcap",
+        headers={"X-Checksum-SHA256": episode.sha256 or ""},
+    )
+
+
+@router.delete("/episodes/{episode_id}", response_model=EpisodePublic)
+def delete_episode(episode_id: str, _: AdminOnly, db: SessionDep) -> EpisodePublic:
+    """Soft delete: hidden from lists and labeling; the file is kept."""
+    episode, _task = service.get_episode(db, episode_id)
+    service.soft_delete(db, episode)
+    return service.episode_public(db, episode_id)
+
+
+@router.post("/episodes/{episode_id}/trim", response_model=EpisodePublic)
+def trim_episode(episode_id: str, body: EpisodeTrim, _: AdminOnly, db: SessionDep) -> EpisodePublic:
+    episode, _task = service.get_episode(db, episode_id)
+    service.trim(db, episode, body.start_s, body.end_s)
+    return service.episode_public(db, episode_id)

@@ -1,0 +1,146 @@
+"""Episode queries: filtered listing, detail and the file a download may serve."""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import dataclass
+from pathlib import Path
+
+from sqlalchemy import Select, func, select
+from sqlalchemy.orm import Session
+
+from backend.db import utcnow
+from backend.episodes.models import Episode, SubtaskMarker
+from backend.episodes.schemas import EpisodePublic, SubtaskMarkerPublic
+from backend.fleet.models import Task
+from backend.kit.errors import InvalidInput, NotFound
+
+
+@dataclass(frozen=True)
+class EpisodeFilter:
+    task: str | None = None
+    tutor_id: int | None = None
+    robot_id: str | None = None
+    outcome: str | None = None
+    mode: str | None = None
+    status: str | None = None
+    started_after: dt.datetime | None = None
+    started_before: dt.datetime | None = None
+    include_deleted: bool = False
+
+
+def _filtered(query: Select[Episode, str], f: EpisodeFilter) -> Select[Episode, str]:
+    if f.task is not None:
+        query = query.where(Task.name == f.task)
+    if f.tutor_id is not None:
+        query = query.where(Episode.tutor_id == f.tutor_id)
+    if f.robot_id is not None:
+        query = query.where(Episode.robot_id == f.robot_id)
+    if f.outcome is not None:
+        query = query.where(Episode.outcome == f.outcome)
+    if f.mode is not None:
+        query = query.where(Episode.mode == f.mode)
+    if f.status is not None:
+        query = query.where(Episode.status == f.status)
+    if f.started_after is not None:
+        query = query.where(Episode.started_at >= f.started_after)
+    if f.started_before is not None:
+        query = query.where(Episode.started_at < f.started_before)
+    if not f.include_deleted:
+        query = query.where(Episode.deleted_at.is_(None))
+    return query
+
+
+def to_public(episode: Episode, task: str, markers: list[SubtaskMarker]) -> EpisodePublic:
+    duration = (episode.ended_at - episode.started_at).total_seconds() if episode.ended_at else None
+    return EpisodePublic(
+        id=episode.id,
+        robot_id=episode.robot_id,
+        task=task,
+        tutor_id=episode.tutor_id,
+        mode=episode.mode,
+        status=episode.status,
+        outcome=episode.outcome,
+        seed=episode.seed,
+        started_at=episode.started_at,
+        ended_at=episode.ended_at,
+        duration_s=duration,
+        bytes=episode.bytes,
+        sha256=episode.sha256,
+        frame_count=episode.frame_count,
+        summary=episode.summary,
+        markers=[SubtaskMarkerPublic.model_validate(m) for m in markers],
+        trim_start_s=episode.trim_start_s,
+        trim_end_s=episode.trim_end_s,
+        deleted=episode.deleted_at is not None,
+        download_url=f"/api/episodes/{episode.id}/file" if episode.file_path else None,
+    )
+
+
+def _markers(db: Session, ids: list[str]) -> dict[str, list[SubtaskMarker]]:
+    found: dict[str, list[SubtaskMarker]] = {i: [] for i in ids}
+    if ids:
+        query = select(SubtaskMarker).where(SubtaskMarker.episode_id.in_(ids))
+        for marker in db.scalars(query.order_by(SubtaskMarker.source, SubtaskMarker.index)):
+            found[marker.episode_id].append(marker)
+    return found
+
+
+def list_episodes(
+    db: Session, f: EpisodeFilter, *, limit: int, offset: int
+) -> tuple[list[EpisodePublic], int]:
+    base = select(Episode, Task.name).join(Task, Task.id == Episode.task_id)
+    query = _filtered(base, f)
+    total = db.scalar(select(func.count()).select_from(query.subquery())) or 0
+    rows = db.execute(
+        query.order_by(Episode.started_at.desc(), Episode.id).limit(limit).offset(offset)
+    ).all()
+    markers = _markers(db, [row[0].id for row in rows])
+    return [to_public(ep, name, markers[ep.id]) for ep, name in rows], total
+
+
+def get_episode(db: Session, episode_id: str) -> tuple[Episode, str]:
+    row = db.execute(
+        select(Episode, Task.name)
+        .join(Task, Task.id == Episode.task_id)
+        .where(Episode.id == episode_id)
+    ).first()
+    if row is None:
+        raise NotFound(f"no episode with id {episode_id!r}")
+    return row[0], row[1]
+
+
+def episode_public(db: Session, episode_id: str) -> EpisodePublic:
+    episode, task = get_episode(db, episode_id)
+    return to_public(episode, task, _markers(db, [episode_id])[episode_id])
+
+
+def episode_file(storage_dir: Path, episode: Episode) -> Path:
+    """The episode's file on disk, resolved inside the storage dir.
+
+    Raises:
+        NotFound: the episode has no file, or the stored path escapes the storage dir.
+    """
+    if not episode.file_path:
+        raise NotFound(f"episode {episode.id} has no file (status {episode.status})")
+    root = storage_dir.resolve()
+    path = (root / episode.file_path).resolve()
+    if not path.is_relative_to(root) or not path.is_file():
+        raise NotFound(f"the file of episode {episode.id} is missing")
+    return path
+
+
+def soft_delete(db: Session, episode: Episode) -> None:
+    episode.deleted_at = episode.deleted_at or utcnow()
+    db.flush()
+
+
+def trim(db: Session, episode: Episode, start_s: float, end_s: float) -> None:
+    duration = (episode.ended_at - episode.started_at).total_seconds() if episode.ended_at else None
+    if duration is not None and start_s >= duration:
+        raise InvalidInput(
+            f"start_s {start_s} is past the episode's end",
+            detail={"expected": f"0 <= start_s < {duration:.3f}"},
+        )
+    episode.trim_start_s, episode.trim_end_s = start_s, end_s
+    db.flush()

@@ -1,0 +1,1 @@
+"""Background jobs: the authoritative job state in SQL, executed by Celery workers."""

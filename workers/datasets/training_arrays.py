@@ -1,0 +1,141 @@
+"""Training arrays of one episode at its selected frames: observations and actions.
+
+Given the source frame indices k_0 <= k_1 <= ... <= k_{N-1} that frame selection picked,
+output frame j observes the robot at source frame k_j, and its action is what was commanded
+from there up to the next selected frame k_{j+1} (the last output frame holds still):
+
+    absolute action  target pose at k_j (position, orientation) and the gripper at k_{j+1}
+    delta action     the per-frame commanded deltas of frames k_j .. k_{j+1} - 1 summed:
+                     positions and gripper as sums of per-frame differences, orientations as
+                     the composition of the per-frame relative rotations (a rotation vector
+                     in the hand's frame), so deltas of skipped frames are never lost.
+
+Pure numpy; arrays are float32 as stored, arm-major (left then right) when flattened.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sim_fleet.episode_reader import EpisodeData
+
+F32 = NDArray[np.float32]
+
+# Column name -> width of a row, for a robot with n joints (qpos width filled in by caller).
+POSE_COLUMNS = {
+    "observation.ee_pos": 6,
+    "observation.ee_quat": 8,
+    "observation.gripper": 2,
+    "action.target_pos": 6,
+    "action.target_quat": 8,
+    "action.gripper": 2,
+    "action.delta_pos": 6,
+    "action.delta_rotvec": 6,
+    "action.delta_gripper": 2,
+}
+
+
+def resum_deltas(per_frame: ArrayLike, indices: ArrayLike) -> NDArray[np.float64]:
+    """(N, D) sums of per-frame deltas between consecutive selected frames.
+
+    per_frame: (T - 1, D) delta from frame i to i + 1; indices: (N,) nondecreasing selected
+    frames. Row j sums frames k_j .. k_{j+1} - 1 (zero for the last row and for repeats).
+    """
+    delta = np.asarray(per_frame, dtype=np.float64)
+    k = np.asarray(indices)
+    cumulative = np.concatenate([np.zeros((1, delta.shape[1])), np.cumsum(delta, axis=0)])
+    following = np.append(k[1:], k[-1])
+    summed: NDArray[np.float64] = cumulative[following] - cumulative[k]
+    return summed
+
+
+def quat_multiply(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Hamilton product of (..., 4) quaternions (w, x, y, z)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def relative_rotvec(q_from: ArrayLike, q_to: ArrayLike) -> NDArray[np.float64]:
+    """(..., 3) rotation vector [rad] of conj(q_from) q_to: q_to seen from q_from's frame."""
+    a = np.asarray(q_from, dtype=np.float64)
+    b = np.asarray(q_to, dtype=np.float64)
+    conj = a * np.array([1.0, -1.0, -1.0, -1.0])
+    rel = quat_multiply(conj, b)
+    rel /= np.linalg.norm(rel, axis=-1, keepdims=True)
+    # q and -q are one rotation; w >= 0 picks the short way round.
+    rel = np.where(rel[..., :1] < 0, -rel, rel)
+    vec = rel[..., 1:]
+    sin_half = np.linalg.norm(vec, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(sin_half, rel[..., :1])
+    scale = np.divide(angle, sin_half, out=np.full_like(sin_half, 2.0), where=sin_half > 1e-12)
+    rotvec: NDArray[np.float64] = vec * scale
+    return rotvec
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeArrays:
+    """The recorded arrays a dataset is made of, float32 as stored (see `EpisodeData`).
+
+    qpos: (T, n); ee_pos, target_pos: (T, 2, 3) [m]; ee_quat, target_quat: (T, 2, 4);
+    gripper: (T, 2) opening in [0, 1].
+    """
+
+    qpos: F32
+    ee_pos: F32
+    ee_quat: F32
+    gripper: F32
+    target_pos: F32
+    target_quat: F32
+
+    @classmethod
+    def of(cls, episode: EpisodeData, window: slice = slice(None)) -> EpisodeArrays:
+        """The arrays of `episode`'s frames in `window`."""
+        return cls(
+            **{
+                f.name: np.ascontiguousarray(getattr(episode, f.name)[window], dtype=np.float32)
+                for f in fields(cls)
+            }
+        )
+
+    @property
+    def nbytes(self) -> int:
+        return sum(getattr(self, f.name).nbytes for f in fields(self))
+
+
+def training_arrays(episode: EpisodeArrays, indices: ArrayLike) -> dict[str, F32]:
+    """Observation and action arrays of `episode` at the selected `indices`, each (N, width).
+
+    Columns: observation.qpos (n joints) and the `POSE_COLUMNS`. Deltas are summed in float64.
+    """
+    k = np.asarray(indices)
+    n = k.shape[0]
+    following = np.append(k[1:], k[-1])
+    target_pos = episode.target_pos.reshape(-1, 6).astype(np.float64)
+    gripper = episode.gripper
+    columns = {
+        "observation.qpos": episode.qpos[k],
+        "observation.ee_pos": episode.ee_pos[k].reshape(n, 6),
+        "observation.ee_quat": episode.ee_quat[k].reshape(n, 8),
+        "observation.gripper": gripper[k],
+        "action.target_pos": target_pos[k],
+        "action.target_quat": episode.target_quat[k].reshape(n, 8),
+        "action.gripper": gripper[following],
+        "action.delta_pos": resum_deltas(np.diff(target_pos, axis=0), k),
+        "action.delta_rotvec": relative_rotvec(
+            episode.target_quat[k], episode.target_quat[following]
+        ).reshape(n, 6),
+        "action.delta_gripper": resum_deltas(np.diff(gripper.astype(np.float64), axis=0), k),
+    }
+    return {name: np.ascontiguousarray(v, dtype=np.float32) for name, v in columns.items()}
