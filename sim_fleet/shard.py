@@ -121,6 +121,18 @@ class Shard:
         self._control_ids = {bus.control_stream(s.robot_id): ">" for s in self.slots}
         self._last_heartbeat = 0.0
         self._state_publisher = _reply_off_connection(client)
+        self._control_conn = client.connection_pool.make_connection()
+        self._control_command = self._control_conn.pack_command(
+            "XREADGROUP",
+            "GROUP",
+            "shard",
+            f"shard-{shard}",
+            "COUNT",
+            16,
+            "STREAMS",
+            *self._control_ids,
+            *self._control_ids.values(),
+        )
         self.stop_requested = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -159,6 +171,7 @@ class Shard:
         self._finisher.shutdown(wait=True)
         self._pubsub.close()
         self._state_publisher.disconnect()
+        self._control_conn.disconnect()
         if self.slots:
             self.client.hdel(bus.ROBOTS_KEY, *self.by_id)
 
@@ -288,9 +301,15 @@ class Shard:
     def _read_control(self, streams: dict[str, str]) -> None:
         if not streams:
             return
-        replies = self.client.xreadgroup("shard", f"shard-{self.shard}", streams, count=16)
-        for stream_name, entries in replies or []:
-            stream = stream_name.decode()
+        if streams is self._control_ids:
+            # The per-tick read: the same 100-key command every time, packed once.
+            self._control_conn.send_packed_command(self._control_command, check_health=False)
+            replies = _stream_entries(self._control_conn.read_response())
+        else:
+            replies = _stream_entries(
+                self.client.xreadgroup("shard", f"shard-{self.shard}", streams, count=16)
+            )
+        for stream, entries in replies:
             rid = stream.split(":")[1]
             for entry_id, fields in entries:
                 if fields:
@@ -300,8 +319,8 @@ class Shard:
                     except (KeyError, ValueError, TypeError, UnknownTaskError) as exc:
                         self._emit("fault", robot_id=rid, reason=f"bad control request: {exc}")
                     except Exception as exc:  # one bad request must not stop the other robots
-                        log.exception("control request %s on %s failed", kind, rid)
-                        self._emit("fault", robot_id=rid, reason=f"control {kind} failed: {exc}")
+                        log.exception("control request on %s failed", rid)
+                        self._emit("fault", robot_id=rid, reason=f"control request failed: {exc}")
                 self.client.xack(stream, "shard", entry_id)
 
     def _apply_control(self, slot: RobotSlot, kind: str, body: dict[str, Any]) -> None:
@@ -538,6 +557,23 @@ class Shard:
             maxlen=bus.EVENTS_MAXLEN,
             approximate=True,
         )
+
+
+def _stream_entries(reply: Any) -> list[tuple[str, list[tuple[bytes, dict[bytes, bytes]]]]]:
+    """Normalize an XREADGROUP reply (RESP2 list or RESP3 map, parsed or raw)."""
+    if not reply:
+        return []
+    items = reply.items() if isinstance(reply, dict) else reply
+    result = []
+    for stream, entries in items:
+        name = stream.decode() if isinstance(stream, bytes) else str(stream)
+        normalized = []
+        for entry_id, fields in entries:
+            if isinstance(fields, list):
+                fields = dict(zip(fields[::2], fields[1::2], strict=True))
+            normalized.append((entry_id, fields))
+        result.append((name, normalized))
+    return result
 
 
 def _resp_publish(channel: bytes, payload: bytes) -> bytes:
