@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session
 from backend.datasets.models import Dataset
 from backend.datasets.schemas import VNJobParams
 from backend.episodes.models import Episode, EpisodeStatus
+from backend.episodes.service import EpisodeFilter, filter_episodes
 from backend.fleet import service as fleet_service
 from backend.kit.errors import InvalidInput, NotFound
 from backend.kit.pagination import PageParams
@@ -36,16 +37,16 @@ def prepare_vn_params(db: Session, params: VNJobParams) -> dict[str, Any]:
     )
     if params.episode_ids is not None:
         query = query.where(Episode.id.in_(params.episode_ids))
-    if params.tutor_id is not None:
-        query = query.where(Episode.tutor_id == params.tutor_id)
-    if params.robot_id is not None:
-        query = query.where(Episode.robot_id == params.robot_id)
-    if params.outcome is not None:
-        query = query.where(Episode.outcome == params.outcome)
-    if params.started_after is not None:
-        query = query.where(Episode.started_at >= params.started_after)
-    if params.started_before is not None:
-        query = query.where(Episode.started_at < params.started_before)
+    query = filter_episodes(
+        query,
+        EpisodeFilter(
+            tutor_id=params.tutor_id,
+            robot_id=params.robot_id,
+            outcome=params.outcome,
+            started_after=params.started_after,
+            started_before=params.started_before,
+        ),
+    )
     query = query.order_by(Episode.started_at, Episode.id).limit(params.limit)
     episode_ids = list(db.scalars(query))
     usable = f"finished or recovered episodes of task {task.name!r} that have a file"

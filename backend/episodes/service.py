@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TypeVar
 
 from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
@@ -14,6 +15,8 @@ from backend.episodes.models import Episode, SubtaskMarker
 from backend.episodes.schemas import EpisodePublic, SubtaskMarkerPublic
 from backend.fleet.models import Task
 from backend.kit.errors import InvalidInput, NotFound
+
+AnySelect = TypeVar("AnySelect", bound="Select[*tuple[Any, ...]]")
 
 
 @dataclass(frozen=True)
@@ -29,9 +32,10 @@ class EpisodeFilter:
     include_deleted: bool = False
 
 
-def _filtered(query: Select[Episode, str], f: EpisodeFilter) -> Select[Episode, str]:
+def filter_episodes(query: AnySelect, f: EpisodeFilter) -> AnySelect:
+    """Narrow any query over ``episode`` by the filter (no join needed)."""
     if f.task is not None:
-        query = query.where(Task.name == f.task)
+        query = query.where(Episode.task_id.in_(select(Task.id).where(Task.name == f.task)))
     if f.tutor_id is not None:
         query = query.where(Episode.tutor_id == f.tutor_id)
     if f.robot_id is not None:
@@ -90,7 +94,7 @@ def list_episodes(
     db: Session, f: EpisodeFilter, *, limit: int, offset: int
 ) -> tuple[list[EpisodePublic], int]:
     base = select(Episode, Task.name).join(Task, Task.id == Episode.task_id)
-    query = _filtered(base, f)
+    query = filter_episodes(base, f)
     total = db.scalar(select(func.count()).select_from(query.subquery())) or 0
     rows = db.execute(
         query.order_by(Episode.started_at.desc(), Episode.id).limit(limit).offset(offset)

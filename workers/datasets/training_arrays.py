@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sim_fleet.episode_reader import EpisodeData
+from sim_fleet.robot.ik import quat_multiply
 
 F32 = NDArray[np.float32]
 
@@ -50,21 +51,6 @@ def resum_deltas(per_frame: ArrayLike, indices: ArrayLike) -> NDArray[np.float64
     following = np.append(k[1:], k[-1])
     summed: NDArray[np.float64] = cumulative[following] - cumulative[k]
     return summed
-
-
-def quat_multiply(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Hamilton product of (..., 4) quaternions (w, x, y, z)."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
 
 
 def relative_rotvec(q_from: ArrayLike, q_to: ArrayLike) -> NDArray[np.float64]:
