@@ -89,6 +89,7 @@ def _measure(
     ready.set()
     time.sleep(0.2)
     shard.tick_ms.clear()
+    shard.phase_s = dict.fromkeys(shard.phase_s, 0.0)
     ticks = round(seconds / shard.period_s)
     start_tick, wall0, cpu0 = shard.tick, time.perf_counter(), time.process_time()
     shard.run(max_ticks=shard.tick + ticks)
@@ -116,4 +117,9 @@ def _measure(
         "recording": recording,
         "commands_applied_per_robot": round(applied / max(robots, 1), 1),
         "episode_files": len(list(episodes.rglob("*.mcap"))),
+        # Share of tick time per phase: physics = IK + MuJoCo steps + state extraction.
+        "tick_share": {
+            phase: round(seconds_in / max(sum(shard.phase_s.values()), 1e-9), 3)
+            for phase, seconds_in in shard.phase_s.items()
+        },
     }

@@ -116,6 +116,10 @@ class Shard:
         self.period_s = 1.0 / control_hz
         self.tick = 0
         self.tick_ms: list[float] = []
+        # Wall seconds spent in each phase of the tick, summed (what dominates the tick).
+        self.phase_s = dict.fromkeys(
+            ("commands", "control", "physics", "recording", "publish"), 0.0
+        )
         self._finisher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="finish")
         self._pubsub = client.pubsub(ignore_subscribe_messages=True)
         self._control_ids = {bus.control_stream(s.robot_id): ">" for s in self.slots}
@@ -192,13 +196,26 @@ class Shard:
                 next_t = time.perf_counter()  # far behind: drop the backlog, don't spiral
 
     def step_once(self) -> None:
+        clock = time.perf_counter
+        t0 = clock()
         self._drain_commands()
+        t1 = clock()
         self._read_control(self._control_ids)
+        t2 = clock()
         self.world.step()
         frames = self.world.frames()
+        t3 = clock()
         self._record(frames)
+        t4 = clock()
         self._publish(frames)
         self._heartbeat()
+        t5 = clock()
+        phases = self.phase_s
+        phases["commands"] += t1 - t0
+        phases["control"] += t2 - t1
+        phases["physics"] += t3 - t2
+        phases["recording"] += t4 - t3
+        phases["publish"] += t5 - t4
         self.tick += 1
 
     # ------------------------------------------------------------------ inputs
