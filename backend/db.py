@@ -69,8 +69,13 @@ def make_engine(database_url: str) -> Engine:
         path = database_url.split("///", 1)[-1]
         if path and path != ":memory:":
             Path(path).parent.mkdir(parents=True, exist_ok=True)
+        # The pool matches the API's thread pool (40), so a burst of requests waits on
+        # SQLite's busy timeout rather than failing to get a connection.
         engine = create_engine(
-            database_url, connect_args={"check_same_thread": False, "timeout": 10}
+            database_url,
+            connect_args={"check_same_thread": False, "timeout": 10},
+            pool_size=20,
+            max_overflow=30,
         )
         event.listen(engine, "connect", _sqlite_pragmas)
         return engine

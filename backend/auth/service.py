@@ -116,7 +116,11 @@ def resolve_api_token(db: Session, raw: str) -> User | None:
     user = db.get(User, token.user_id)
     if user is None or not user.is_active:
         return None
-    token.last_used_at = utcnow()
+    now = utcnow()
+    # Written at most once a minute: a write per request would serialize every API call
+    # on SQLite's single writer.
+    if token.last_used_at is None or now - token.last_used_at > dt.timedelta(seconds=60):
+        token.last_used_at = now
     return user
 
 

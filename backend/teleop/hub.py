@@ -80,18 +80,45 @@ class Hub:
         self._changes: asyncio.Queue[tuple[str, asyncio.Future[None]]] = asyncio.Queue()
         self._subscribed: set[str] = set()
         self._reader: asyncio.Task[None] | None = None
+        self._outbox: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
+        self._publisher: asyncio.Task[None] | None = None
 
     async def start(self) -> None:
         # A channel nobody uses, so the reader has a subscription to wait on from the start.
         await self.pubsub.subscribe("hub:keepalive")
         self._reader = asyncio.create_task(self._read())
+        self._publisher = asyncio.create_task(self._publish())
 
     async def close(self) -> None:
-        if self._reader is not None:
-            self._reader.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._reader
+        for task in (self._reader, self._publisher):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
         await self.pubsub.aclose()
+
+    def publish_soon(self, channel: str, payload: bytes) -> None:
+        """Queue a publish; one task sends everything queued as a single pipeline.
+
+        Commands are latest-wins and the shard checks ownership, so no socket waits for
+        Redis' reply: a tutor's next message is read while the last one is in flight.
+        """
+        self._outbox.put_nowait((channel, payload))
+
+    async def _publish(self) -> None:
+        while True:
+            batch = [await self._outbox.get()]
+            while not self._outbox.empty():
+                batch.append(self._outbox.get_nowait())
+            try:
+                pipe = self.client.pipeline(transaction=False)
+                for channel, payload in batch:
+                    pipe.publish(channel, payload)
+                await pipe.execute()
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                log.exception("publishing %d commands failed", len(batch))
 
     async def watch(self, channel: str, client: Client) -> None:
         self.watchers[channel].add(client)

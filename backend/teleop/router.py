@@ -16,6 +16,7 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
+from starlette.websockets import WebSocketDisconnected
 
 from backend.auth.dependencies import AnyUser, resolve_principal
 from backend.auth.models import Role
@@ -183,7 +184,7 @@ class TutorConnection(Client):
             return
         payload = message.model_dump(exclude_none=True, exclude={"type"})
         payload["session"], payload["t_api"] = self.session_id, time.time()
-        await self.app.state.aioredis.publish(bus.cmd_channel(self.robot_id), bus.pack(payload))
+        self.app.state.hub.publish_soon(bus.cmd_channel(self.robot_id), bus.pack(payload))
 
     async def control(self, message: ClientMessage) -> None:
         if self.robot_id is None or self.session_id is None:
@@ -278,8 +279,8 @@ async def tutor_socket(websocket: WebSocket) -> None:
         while True:
             raw = await websocket.receive_text()
             await connection.handle(raw)
-    except WebSocketDisconnect:
-        pass
+    except (WebSocketDisconnect, WebSocketDisconnected):
+        pass  # WebSocketDisconnected: the peer left while a message was being sent
     except Exception:
         log.exception("tutor socket failed")
     finally:

@@ -106,7 +106,10 @@ class Scene:
             return False
         gap_m = 2.0 * FINGER_TRAVEL_M * self.frame.gripper[a]
         widest = 2.0 * max(obj.half_size[0], obj.half_size[1])
-        return obj.grasp_width_m - 0.012 < gap_m < widest + 0.008
+        # Pads sink a few mm into round objects (soft 10 ms contacts), so the lower bound is
+        # loose; half the width still tells a grasp from an empty closed jaw (gap ~0).
+        lowest = max(0.5 * obj.grasp_width_m, obj.grasp_width_m - 0.025)
+        return lowest < gap_m < widest + 0.008
 
     def held(self, name: str) -> bool:
         """Whether either gripper holds the object."""

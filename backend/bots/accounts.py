@@ -1,0 +1,123 @@
+"""Bot tutor accounts, created directly in the configured database (a local admin action).
+
+Bots are ordinary users named ``bot-000``, ``bot-001``, … with the tutor role. Their password
+is derived from the deployment's secret key, so the ``dfactory bot`` command can log them in
+over HTTP on every run without storing a password anywhere. Alternatively a run mints one
+API token per bot and revokes them all when it ends.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+from sqlalchemy import select
+
+from backend.auth import service as auth_service
+from backend.auth.models import ApiToken, Role, User
+from backend.bots.client import Credentials
+from backend.db import make_engine, make_session_factory, session_scope
+
+BOT_ROLE = Role.tutor.value
+TOKEN_NAME = "bot tutor run"
+# Password hashing (argon2) takes ~0.3 s per user; beyond this many new users the work is
+# spread over one process per core.
+PARALLEL_CREATE_ABOVE = 8
+
+
+def bot_username(index: int) -> str:
+    """The account name of bot number `index`, e.g. ``bot-007``."""
+    return f"bot-{index:03d}"
+
+
+def bot_password(secret_key: str, username: str) -> str:
+    """The bot's password, derived from the deployment's secret key."""
+    digest = hmac.new(secret_key.encode(), f"bot-password:{username}".encode(), hashlib.sha256)
+    return digest.hexdigest()[:32]
+
+
+def _create_users(database_url: str, secret_key: str, usernames: list[str]) -> None:
+    engine = make_engine(database_url)
+    try:
+        factory = make_session_factory(engine)
+        for username in usernames:
+            for db in session_scope(factory):
+                auth_service.create_user(
+                    db,
+                    username=username,
+                    password=bot_password(secret_key, username),
+                    roles=[BOT_ROLE],
+                    display_name=f"Bot tutor {username.removeprefix('bot-')}",
+                )
+    finally:
+        engine.dispose()
+
+
+def ensure_bot_users(database_url: str, secret_key: str, count: int) -> list[str]:
+    """Create the missing accounts among ``bot-000`` … and return all `count` names.
+
+    Existing bot accounts are kept as they are (an admin may have deactivated one).
+    """
+    wanted = [bot_username(i) for i in range(count)]
+    engine = make_engine(database_url)
+    try:
+        with make_session_factory(engine)() as db:
+            existing = set(db.scalars(select(User.username).where(User.username.in_(wanted))))
+    finally:
+        engine.dispose()
+    missing = [name for name in wanted if name not in existing]
+    if len(missing) <= PARALLEL_CREATE_ABOVE:
+        _create_users(database_url, secret_key, missing)
+        return wanted
+    workers = max(1, min(os.cpu_count() or 1, 8))
+    chunks = [missing[k::workers] for k in range(workers)]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for future in [pool.submit(_create_users, database_url, secret_key, c) for c in chunks]:
+            future.result()
+    return wanted
+
+
+def password_credentials(secret_key: str, usernames: list[str]) -> list[Credentials]:
+    """Credentials that log each bot in with its derived password."""
+    return [Credentials(name, password=bot_password(secret_key, name)) for name in usernames]
+
+
+def mint_tokens(database_url: str, usernames: list[str]) -> list[Credentials]:
+    """One fresh API token per bot (revoke them with `revoke_tokens` when the run ends)."""
+    engine = make_engine(database_url)
+    try:
+        credentials = []
+        for db in session_scope(make_session_factory(engine)):
+            rows = db.scalars(select(User).where(User.username.in_(usernames)))
+            users = {user.username: user for user in rows}
+            for name in usernames:
+                raw, _ = auth_service.create_api_token(db, users[name], TOKEN_NAME)
+                credentials.append(Credentials(name, token=raw))
+        return credentials
+    finally:
+        engine.dispose()
+
+
+def revoke_tokens(database_url: str, usernames: list[str]) -> int:
+    """Revoke every open bot-run token of these bots; returns how many were revoked."""
+    engine = make_engine(database_url)
+    try:
+        revoked = 0
+        for db in session_scope(make_session_factory(engine)):
+            rows = db.execute(
+                select(ApiToken, User)
+                .join(User, User.id == ApiToken.user_id)
+                .where(
+                    User.username.in_(usernames),
+                    ApiToken.name == TOKEN_NAME,
+                    ApiToken.revoked_at.is_(None),
+                )
+            ).all()
+            for token, owner in rows:
+                auth_service.revoke_api_token(db, token.id, actor=owner)
+                revoked += 1
+        return revoked
+    finally:
+        engine.dispose()

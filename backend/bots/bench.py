@@ -1,0 +1,219 @@
+"""``dfactory bench teleop``: N bot tutors teleoperating N robots through the public protocol.
+
+Unless given the URL of a running stack, the benchmark starts its own on free ports in a
+temporary directory: a private Redis, a migrated and seeded SQLite database, the API
+(``dfactory api``) and one fleet shard with N robots (``dfactory fleet``), each process in its
+own process group so that all of them are stopped at the end. Once ``/api/health`` shows the
+robots online, N bots (one asyncio process, this one) queue, get a robot each and drive
+episodes for the given wall time at 30 commands per second each.
+
+The result adds to the bots' summary (see `backend.bots.runner.summarize`) the CPU each
+process used, in cores averaged over the run, which tells what dominates on a small machine,
+and how busy the whole machine was meanwhile (``cpu_cores_machine``: every process and the
+kernel).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from backend.bots import accounts, runner
+
+STOP_GRACE_S = 15.0
+HEALTH_TIMEOUT_S = 120.0
+_CLOCK_TICKS_S = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time in [s] used so far by process `pid` (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS_S
+
+
+def machine_busy_s() -> float:
+    """CPU time in [s] all cores of this machine have spent busy since boot (/proc/stat)."""
+    fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    idle, iowait = fields[3], fields[4]
+    return (sum(fields[:8]) - idle - iowait) / _CLOCK_TICKS_S
+
+
+@dataclass
+class PrivateStack:
+    """Redis, the API and one fleet shard, started for one benchmark run."""
+
+    root: Path
+    robots: int
+    secret_key: str = field(default_factory=lambda: secrets.token_urlsafe(32))
+    processes: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+    url: str = ""
+    database_url: str = ""
+
+    def start(self) -> None:
+        from backend import migrate
+        from backend.db import make_engine, make_session_factory, session_scope
+        from backend.kit.redis import free_port, start_redis_server
+        from backend.seed import seed_tasks
+
+        redis_port, api_port = free_port(), free_port()
+        self.processes["redis"] = start_redis_server(redis_port, self.root / "redis")
+        self.database_url = f"sqlite:///{self.root / 'dfactory.db'}"
+        migrate.upgrade(self.database_url)
+        engine = make_engine(self.database_url)
+        for db in session_scope(make_session_factory(engine)):
+            seed_tasks(db)
+        engine.dispose()
+        env = {
+            **os.environ,
+            "DFACTORY_DATABASE_URL": self.database_url,
+            "DFACTORY_REDIS_URL": f"redis://127.0.0.1:{redis_port}/0",
+            "DFACTORY_STORAGE_DIR": str(self.root / "storage"),
+            "DFACTORY_SECRET_KEY": self.secret_key,
+            "DFACTORY_ENVIRONMENT": "development",
+        }
+        cli = [sys.executable, "-m", "backend.cli"]
+        for name, args in (
+            ("api", ["api", "--port", str(api_port)]),
+            ("fleet", ["fleet", "--robots", str(self.robots)]),
+        ):
+            log = open(self.root / f"{name}.log", "wb")  # noqa: SIM115 - the child owns it
+            self.processes[name] = subprocess.Popen(
+                [*cli, *args], env=env, stdout=log, stderr=log, start_new_session=True
+            )
+            log.close()
+        self.url = f"http://127.0.0.1:{api_port}"
+
+    def wait_until_ready(self, timeout_s: float = HEALTH_TIMEOUT_S) -> None:
+        """Return once the API answers and every robot is online.
+
+        Raises:
+            RuntimeError: a process died or the stack was not ready in time (with its log).
+        """
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for name, proc in self.processes.items():
+                if proc.poll() is not None:
+                    raise RuntimeError(f"{name} exited with {proc.returncode}: {self.log(name)}")
+            with contextlib.suppress(httpx.HTTPError, ValueError, KeyError, TypeError):
+                fleet = httpx.get(f"{self.url}/api/health", timeout=5.0).json()["components"]
+                online = fleet["fleet"]["detail"]["robots_online"]
+                if fleet["fleet"]["status"] == "ok" and online >= self.robots:
+                    return
+            time.sleep(0.5)
+        raise RuntimeError(f"stack not ready after {timeout_s:.0f} s: {self.log('api')}")
+
+    def log(self, name: str, tail_chars: int = 2000) -> str:
+        path = self.root / f"{name}.log"
+        return path.read_text(errors="replace")[-tail_chars:] if path.exists() else ""
+
+    def stop(self) -> None:
+        """SIGTERM every process group (fleet and API first, Redis last), then SIGKILL."""
+        for name in ("fleet", "api", "redis"):
+            proc = self.processes.get(name)
+            if proc is None:
+                continue
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                if name == "redis":
+                    proc.terminate()
+                else:
+                    os.killpg(proc.pid, signal.SIGTERM)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=STOP_GRACE_S)
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                if name == "redis":
+                    proc.kill()
+                else:
+                    os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def run_teleop_benchmark(
+    sessions: int,
+    seconds: float,
+    *,
+    task: str = "pick_place",
+    url: str | None = None,
+    seed: int = 0,
+    command_hz: float = 30.0,
+) -> dict[str, Any]:
+    """Run the benchmark and return its result object.
+
+    Args:
+        sessions: bots, and robots in the private fleet.
+        seconds: wall time the bots drive for in [s].
+        task: the task every bot queues for.
+        url: a running stack to use; its database and secret key are read from the
+            ``DFACTORY_*`` settings. None starts a private stack.
+        seed: seeds the bots' styles and episodes.
+        command_hz: commands per second per bot.
+    """
+    if url is not None:
+        from backend.preflight import load_settings
+
+        settings = load_settings()
+        result = runner.run_bot_tutors(
+            settings.database_url,
+            settings.secret_key,
+            url,
+            count=sessions,
+            task=task,
+            episodes=None,
+            duration_s=seconds,
+            seed=seed,
+            auth="token",
+            command_hz=command_hz,
+        )
+        return {"stack": url, "seconds": seconds, "task": task, **result}
+    with tempfile.TemporaryDirectory(prefix="dfactory-bench-teleop-") as tmp:
+        stack = PrivateStack(Path(tmp), robots=sessions)
+        try:
+            stack.start()
+            stack.wait_until_ready()
+            # Accounts first: password hashing is setup, not part of the measured window.
+            accounts.ensure_bot_users(stack.database_url, stack.secret_key, sessions)
+            cpu_before = {name: cpu_seconds(p.pid) for name, p in stack.processes.items()}
+            machine_before = machine_busy_s()
+            own_before, wall_before = time.process_time(), time.monotonic()
+            result = runner.run_bot_tutors(
+                stack.database_url,
+                stack.secret_key,
+                stack.url,
+                count=sessions,
+                task=task,
+                episodes=None,
+                duration_s=seconds,
+                seed=seed,
+                auth="token",
+                command_hz=command_hz,
+            )
+            wall = time.monotonic() - wall_before
+            cpu = {
+                f"cpu_cores_{name}": round((cpu_seconds(p.pid) - cpu_before[name]) / wall, 2)
+                for name, p in stack.processes.items()
+            }
+            cpu["cpu_cores_bots"] = round((time.process_time() - own_before) / wall, 2)
+            # Everything the machine did meanwhile: other processes and the kernel's loopback
+            # network work compete for the same cores.
+            cpu["cpu_cores_machine"] = round((machine_busy_s() - machine_before) / wall, 2)
+        finally:
+            stack.stop()
+    return {
+        "stack": "private",
+        "robots": sessions,
+        "seconds": seconds,
+        "task": task,
+        "cpu_count": os.cpu_count(),
+        **result,
+        **cpu,
+    }

@@ -1,0 +1,163 @@
+"""Run N bot tutors in one asyncio process and summarize what they did.
+
+`run_bots` drives already-authenticated bots (one `BotClient` each, gathered); `summarize`
+turns their reports into the one JSON object ``dfactory bot`` and ``dfactory bench teleop``
+print. `run_bot_tutors` is the whole ``dfactory bot`` command: accounts, authentication,
+the run, and the cleanup of its API tokens.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections import Counter
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import numpy as np
+
+from backend.bots import accounts
+from backend.bots.client import BotClient, BotReport, Credentials
+from backend.bots.style import sample_style
+
+AuthMode = Literal["password", "token"]
+REGISTRY_CONCURRENCY = 4
+ARRIVAL_INTERVAL_S = 0.05
+
+
+def bot_seed(seed: int, index: int) -> int:
+    """The seed of bot `index` in a run seeded with `seed` (its style and its episodes)."""
+    return seed * 100_003 + index
+
+
+async def run_bots(
+    base_url: str,
+    credentials: Sequence[Credentials],
+    task: str,
+    *,
+    episodes: int | None = 1,
+    duration_s: float | None = None,
+    seed: int = 0,
+    command_hz: float = 30.0,
+    arrival_interval_s: float = ARRIVAL_INTERVAL_S,
+) -> list[BotReport]:
+    """Run one bot per credential until each has finished its episodes or the time is up.
+
+    Bots arrive one every arrival_interval_s in [s], as tutors starting a shift do, rather
+    than all logging in, connecting and queueing in the same instant.
+    """
+    bots = [
+        BotClient(
+            base_url,
+            creds,
+            task,
+            sample_style(bot_seed(seed, k)),
+            seed=bot_seed(seed, k),
+            episodes=episodes,
+            duration_s=duration_s,
+            command_hz=command_hz,
+        )
+        for k, creds in enumerate(credentials)
+    ]
+    # A few registry queries at a time: a hundred at once would only queue in the API.
+    registry_checks = asyncio.Semaphore(REGISTRY_CONCURRENCY)
+
+    async def arrive(k: int, bot: BotClient) -> BotReport:
+        await asyncio.sleep(k * arrival_interval_s)
+        return await bot.run(registry_checks)
+
+    return list(await asyncio.gather(*(arrive(k, bot) for k, bot in enumerate(bots))))
+
+
+def _percentile(values: np.ndarray, q: float, digits: int = 2) -> float | None:
+    return round(float(np.percentile(values, q)), digits) if values.size else None
+
+
+def summarize(reports: Sequence[BotReport], wall_s: float) -> dict[str, Any]:
+    """One flat summary of a run; wall_s is the run's duration in [s].
+
+    ``episodes_lost`` counts episodes a bot finished that the registry (``GET /api/episodes``)
+    did not list as ended within the bots' grace period; ``registration_delay_*`` is the time
+    from a bot's ``finish`` to the server's notification that the episode is registered.
+    """
+    latencies = np.asarray([ms for r in reports for ms in r.latencies_ms], dtype=float)
+    finished = sum(len(r.finished) for r in reports)
+    registered = sum(len(r.registered) for r in reports)
+    outcomes = Counter(outcome for r in reports for _, outcome in r.finished)
+    errors = [f"{r.username}: {e}" for r in reports for e in r.errors]
+    delays = np.asarray([d for r in reports for d in r.registration_delays_s], dtype=float)
+    commands = sum(r.commands_sent for r in reports)
+    # Each bot's own rate over the time it drove: login and the registry check don't count.
+    command_rate = sum(r.commands_sent / r.driving_s for r in reports if r.driving_s > 0)
+    return {
+        "sessions": len(reports),
+        "wall_s": round(wall_s, 2),
+        "latency_p50_ms": _percentile(latencies, 50),
+        "latency_p99_ms": _percentile(latencies, 99),
+        "latency_max_ms": round(float(latencies.max()), 2) if latencies.size else None,
+        "latency_samples": int(latencies.size),
+        "commands_sent": commands,
+        "commands_per_s": round(command_rate, 1),
+        "episodes_finished": finished,
+        "episodes_success": outcomes.get("success", 0),
+        "episodes_failure": outcomes.get("failure", 0),
+        "episodes_registered": registered,
+        "episodes_lost": finished - registered,
+        "registration_delay_p50_s": _percentile(delays, 50),
+        "registration_delay_max_s": round(float(delays.max()), 2) if delays.size else None,
+        "subtasks_pressed": sum(r.subtasks_pressed for r in reports),
+        "fumbled_grasps": sum(r.fumbles for r in reports),
+        "errors": len(errors),
+        "error_samples": errors[:5],
+    }
+
+
+def _event_loop_runner() -> Any:
+    """uvloop's loop when installed (uvicorn[standard] brings it): a third of the overhead."""
+    try:
+        import uvloop
+    except ImportError:
+        return asyncio.run
+    return uvloop.run
+
+
+def run_bot_tutors(
+    database_url: str,
+    secret_key: str,
+    base_url: str,
+    *,
+    count: int,
+    task: str,
+    episodes: int | None = 1,
+    duration_s: float | None = None,
+    seed: int = 0,
+    auth: AuthMode = "password",
+    command_hz: float = 30.0,
+) -> dict[str, Any]:
+    """Ensure `count` bot accounts exist, run them against the API at base_url, summarize.
+
+    With ``auth="token"`` each bot gets an API token for this run, revoked at the end;
+    with ``"password"`` bots log in over HTTP with their derived password.
+    """
+    usernames = accounts.ensure_bot_users(database_url, secret_key, count)
+    if auth == "token":
+        credentials = accounts.mint_tokens(database_url, usernames)
+    else:
+        credentials = accounts.password_credentials(secret_key, usernames)
+    started = time.monotonic()
+    try:
+        reports = _event_loop_runner()(
+            run_bots(
+                base_url,
+                credentials,
+                task,
+                episodes=episodes,
+                duration_s=duration_s,
+                seed=seed,
+                command_hz=command_hz,
+            )
+        )
+    finally:
+        if auth == "token":
+            accounts.revoke_tokens(database_url, usernames)
+    return summarize(reports, time.monotonic() - started)
