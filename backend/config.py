@@ -45,6 +45,9 @@ class Settings(BaseSettings):
     login_attempts_per_minute: int = Field(default=10, ge=1)
     cookie_secure: bool = False
     heartbeat_timeout_s: float = Field(default=3.0, gt=0)
+    fleet_render_budget_ms: float = Field(
+        default=4.0, ge=0, description="camera rendering per shard tick, wall milliseconds"
+    )
     queue_grace_s: float = Field(
         default=30.0, ge=0, description="a disconnected tutor keeps their place this long"
     )
@@ -54,6 +57,11 @@ class Settings(BaseSettings):
     )
     job_reconcile_interval_s: float = Field(
         default=15.0, gt=0, description="how often each worker looks for stale jobs"
+    )
+    viewer_host: str = Field(default="127.0.0.1", description="bind address of `dfactory viewer`")
+    viewer_port: int = Field(default=8100, ge=0, le=65535)
+    viewer_max_fps: float = Field(
+        default=50.0, ge=1, le=120, description="most 3D frames per robot and second"
     )
 
     @field_validator("database_url")

@@ -40,6 +40,7 @@ CONTROL_KINDS = (
     "start_episode",
     "stop_episode",
     "mark_subtask",
+    "camera",
     "reset",
     "load_policy",
     "hold",

@@ -31,6 +31,7 @@ import numpy as np
 import redis
 
 from sim_fleet import bus
+from sim_fleet.cameras import CameraRequestError, CameraRig, parse_request
 from sim_fleet.frames import RobotFrame
 from sim_fleet.recording import EpisodeRecorder, RecordedFile, recover_partials
 from sim_fleet.robot import teleop_mapping
@@ -103,6 +104,7 @@ class Shard:
         episodes_dir: Path,
         control_hz: float = 50.0,
         speed: float = 1.0,
+        render_budget_ms: float = 4.0,
     ) -> None:
         if speed <= 0:
             raise ValueError(f"speed must be > 0, got {speed}")
@@ -112,6 +114,7 @@ class Shard:
         self.episodes_dir = Path(episodes_dir)
         self.world = World(max(n_robots, 1), control_hz=control_hz)
         self.slots = [RobotSlot(i, bus.robot_id(shard, i)) for i in range(n_robots)]
+        self.cameras = CameraRig(self.world.model, render_budget_ms)
         self.by_id = {slot.robot_id: slot for slot in self.slots}
         self.period_s = 1.0 / control_hz
         self.tick = 0
@@ -173,6 +176,7 @@ class Shard:
                 # A stopping shard keeps what was recorded: the episode ends as a failure.
                 self._finish_episode(slot, "failure", reason="shard stopped")
         self._finisher.shutdown(wait=True)
+        self.cameras.close()
         self._pubsub.close()
         self._state_publisher.disconnect()
         self._control_conn.disconnect()
@@ -206,6 +210,9 @@ class Shard:
         frames = self.world.frames()
         t3 = clock()
         self._record(frames)
+        if self.cameras.requests:
+            recorders = {s.index: s.recorder for s in self.slots if s.recorder is not None}
+            self.cameras.render_due(self.world.datas, recorders)
         t4 = clock()
         self._publish(frames)
         self._heartbeat()
@@ -333,7 +340,13 @@ class Shard:
                     try:
                         kind, body = bus.decode_control(fields)
                         self._apply_control(self.by_id[rid], kind, body)
-                    except (KeyError, ValueError, TypeError, UnknownTaskError) as exc:
+                    except (
+                        KeyError,
+                        ValueError,
+                        TypeError,
+                        UnknownTaskError,
+                        CameraRequestError,
+                    ) as exc:
                         self._emit("fault", robot_id=rid, reason=f"bad control request: {exc}")
                     except Exception as exc:  # one bad request must not stop the other robots
                         log.exception("control request on %s failed", rid)
@@ -382,6 +395,11 @@ class Shard:
             frame = self.world.frame(slot.index)
             self.world.apply_command(slot.index, RobotCommand(pos=frame.ee_pos, quat=frame.ee_quat))
             slot.state = "hold"
+        elif kind == "camera":
+            if body.get("enabled", True):
+                self.cameras.enable(slot.index, parse_request(body, self.world.camera_names))
+            else:
+                self.cameras.disable(slot.index)
         elif kind == "load_policy":
             slot.mode = "policy"
         self._heartbeat(force=True)
@@ -429,6 +447,8 @@ class Shard:
         slot.markers = []
         slot.hand = [None, None]
         slot.last_seq = -1
+        if slot.index in self.cameras.requests:
+            self.cameras.requests[slot.index].next_due_s = 0.0  # sim time restarts at reset
         slot.state = "policy" if slot.mode == "policy" else "teleop"
         slot.recorder.write_event(0.0, "mode", {"mode": slot.mode, "state": slot.state})
         self._emit(
@@ -631,6 +651,7 @@ def run_shard(settings: Any, *, n_robots: int, shard: int, speed: float = 1.0) -
         n_robots=n_robots,
         episodes_dir=Path(settings.storage_dir) / "episodes",
         speed=speed,
+        render_budget_ms=settings.fleet_render_budget_ms,
     )
 
     def on_signal(_signum: int, _frame: object) -> None:
