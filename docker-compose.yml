@@ -1,4 +1,5 @@
-# Production-shaped dfactory: PostgreSQL, Redis, the API, a Celery worker and two fleet shards.
+# Production-shaped dfactory: PostgreSQL, Redis, the API, a Celery worker, two fleet shards and
+# a 3D viewer.
 # Set DFACTORY_SECRET_KEY and POSTGRES_PASSWORD in the environment or an .env file first.
 x-dfactory-env: &dfactory-env
   DFACTORY_ENVIRONMENT: production
@@ -98,6 +99,20 @@ services:
       redis: { condition: service_healthy }
     healthcheck:
       test: ["CMD", "dfactory", "fleet-check", "--shard", "1"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+
+  # 3D views (viser). Not published: browsers reach it only through the API's relay, which
+  # checks their session and signs a ticket the viewer verifies.
+  viewer:
+    build: .
+    command: ["viewer", "--host", "0.0.0.0", "--port", "8100", "--url", "ws://viewer:8100"]
+    environment: *dfactory-env
+    depends_on:
+      redis: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "curl", "-fsS", "http://localhost:8100/"]
       interval: 10s
       timeout: 5s
       retries: 3

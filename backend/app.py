@@ -31,6 +31,9 @@ from backend.queue.signals import notify_user
 from backend.teleop.hub import Hub
 from backend.teleop.router import router as teleop_router
 from backend.teleop.router import ws_router as teleop_ws_router
+from backend.viewer.router import client_router as viewer_client_router
+from backend.viewer.router import router as viewer_router
+from backend.webui.router import router as pages_router
 
 WEBUI_DIR = Path(__file__).resolve().parent.parent / "webui"
 # Every API router, in one place so the role-matrix test walks exactly what is served.
@@ -43,6 +46,7 @@ API_ROUTERS = (
     episodes_router,
     jobs_router,
     datasets_router,
+    viewer_router,
 )
 
 
@@ -105,7 +109,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     install_error_handlers(app)
-    for router in (*API_ROUTERS, teleop_ws_router):
+    for router in (*API_ROUTERS, teleop_ws_router, viewer_client_router, pages_router):
         app.include_router(router)
 
     if WEBUI_DIR.is_dir():

@@ -69,3 +69,23 @@ def bench_teleop(
     from backend.bots.bench import run_teleop_benchmark
 
     typer.echo(json.dumps(run_teleop_benchmark(sessions, seconds, task=task, url=url, seed=seed)))
+
+
+@bench_app.command("viewer")
+def bench_viewer(
+    clients: Annotated[int, typer.Option(help="concurrent 3D views", min=1)] = 20,
+    viewers: Annotated[int, typer.Option(help="viewer processes (clients round robin)", min=1)] = 1,
+    robots: Annotated[int, typer.Option(help="robots streaming state at 50 Hz", min=1)] = 4,
+    seconds: Annotated[float, typer.Option(help="measured wall seconds")] = 10.0,
+    client_processes: Annotated[int, typer.Option(help="processes running the clients")] = 2,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Concurrent 3D views per viewer process at >= 30 Hz, and scaling over processes."""
+    from backend.viewer.bench import run_viewer_benchmark
+
+    result = run_viewer_benchmark(
+        clients, viewers=viewers, robots=robots, seconds=seconds, client_processes=client_processes
+    )
+    typer.echo(json.dumps(result))

@@ -124,6 +124,38 @@ def fleet_check(
 
 
 @app.command()
+def viewer(
+    host: Annotated[
+        str | None, typer.Option(help="bind address (default DFACTORY_VIEWER_HOST)")
+    ] = None,
+    port: Annotated[int | None, typer.Option(help="port (default DFACTORY_VIEWER_PORT)")] = None,
+    url: Annotated[
+        str | None, typer.Option(help="how the API reaches this viewer (default ws://HOST:PORT)")
+    ] = None,
+    shards: Annotated[
+        str | None, typer.Option(help="comma-separated fleet shards to serve (default: all)")
+    ] = None,
+) -> None:
+    """Run a 3D viewer process (viser) for fleet robots; the API relays browsers to it."""
+    from backend.viewer.server import run_viewer
+
+    try:
+        settings = load_settings()
+        bind_host = host or settings.viewer_host
+        bind_port = settings.viewer_port if port is None else port
+        if bind_port:
+            check_port(bind_host, bind_port, "DFACTORY_VIEWER_PORT")
+        check_redis(settings.require_redis_url())
+        served = tuple(int(s) for s in shards.split(",")) if shards else None
+    except PreflightError as exc:
+        _fail(exc)
+    except ValueError:
+        typer.echo(f"error: --shards {shards!r}; expected numbers such as 0,1", err=True)
+        raise typer.Exit(2) from None
+    raise typer.Exit(run_viewer(settings, host=bind_host, port=bind_port, url=url, shards=served))
+
+
+@app.command()
 def bot(
     count: Annotated[int, typer.Option(help="bot tutors to run", min=1)] = 1,
     task: Annotated[str, typer.Option(help="task the bots queue for")] = "pick_place",

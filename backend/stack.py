@@ -1,9 +1,9 @@
 """``dfactory up``: the whole stack on one machine, supervised.
 
 Starts an embedded Redis (unless ``DFACTORY_REDIS_URL`` is set), migrates, seeds, then runs
-the API, one Celery worker and the fleet shards as child processes, each in its own
-process group so stopping the stack leaves no orphan. A child that dies stops the stack
-with a non-zero status.
+the API, one Celery worker, the fleet shards and one 3D viewer as child processes, each in
+its own process group so stopping the stack leaves no orphan. A child that dies stops the
+stack with a non-zero status.
 """
 
 from __future__ import annotations
@@ -135,6 +135,8 @@ def run_stack(settings: Settings, *, health_timeout_s: float = 90.0) -> int:
                 _dfactory("fleet", "--robots", str(settings.fleet_robots), "--shard", str(shard)),
                 env,
             )
+        # Any free port: the API finds the viewer through its Redis registry entry.
+        stack.spawn("viewer", _dfactory("viewer", "--port", "0"), env)
         url = f"http://{settings.host}:{settings.port}"
         wait_healthy(stack, url, health_timeout_s)
         print(f"\ndfactory is up: {url}   (API docs: {url}/docs)", flush=True)

@@ -1,4 +1,7 @@
-// Landing page: sign-in and a live view of /api/health.
+// Landing page: sign-in, where each role goes next, and a live view of /api/health.
+
+import { api, hasRole, renderNav } from './js/api.js';
+
 async function refreshHealth() {
   const body = document.querySelector('#health tbody');
   try {
@@ -17,15 +20,38 @@ async function refreshHealth() {
   }
 }
 
+function destinations(user) {
+  const out = [];
+  if (hasRole(user, 'tutor')) out.push(['/tutor', 'Tutor home: queue, robot, my episodes']);
+  if (hasRole(user, 'supervisor')) out.push(['/robots', 'Robots: watch any robot in 3D']);
+  return out;
+}
+
+// Only same-site paths: a crafted ?next= must not send the user elsewhere.
+function nextPath() {
+  const next = new URLSearchParams(location.search).get('next') || '';
+  return next.startsWith('/') && !next.startsWith('//') ? next : null;
+}
+
+function showHome(user) {
+  renderNav(user);
+  document.getElementById('login-panel').hidden = true;
+  const list = document.getElementById('home-links');
+  list.replaceChildren(...destinations(user).map(([href, label]) => {
+    const li = document.createElement('li');
+    const a = document.createElement('a');
+    a.href = href;
+    a.textContent = label;
+    li.append(a);
+    return li;
+  }));
+  document.getElementById('home-panel').hidden = false;
+}
+
 async function showUser() {
-  const res = await fetch('/api/auth/me');
-  const who = document.getElementById('who');
-  if (res.ok) {
-    const user = await res.json();
-    who.textContent = `${user.username} (${user.roles.join(', ')})`;
-    document.getElementById('login-panel').hidden = true;
-  } else {
-    who.textContent = '';
+  try {
+    showHome(await api('/api/auth/me'));
+  } catch {
     document.getElementById('login-panel').hidden = false;
   }
 }
@@ -33,14 +59,19 @@ async function showUser() {
 document.getElementById('login-form').addEventListener('submit', async (event) => {
   event.preventDefault();
   const form = new FormData(event.target);
-  const res = await fetch('/api/auth/login', {
-    method: 'POST',
-    headers: { 'Content-Type': 'application/json' },
-    body: JSON.stringify({ username: form.get('username'), password: form.get('password') }),
-  });
   const error = document.getElementById('login-error');
-  if (res.ok) { error.textContent = ''; showUser(); }
-  else { error.textContent = (await res.json()).error.message; }
+  try {
+    const { user } = await api('/api/auth/login', {
+      method: 'POST',
+      body: { username: form.get('username'), password: form.get('password') },
+    });
+    error.textContent = '';
+    const target = nextPath() || (destinations(user)[0] || [null])[0];
+    if (target) location.assign(target);
+    else showHome(user);
+  } catch (err) {
+    error.textContent = err.message;
+  }
 });
 
 showUser();

@@ -1,0 +1,75 @@
+"""Byte-for-byte WebSocket relay between a browser and a viewer process.
+
+The API has already authenticated the browser; the upstream handshake carries the signed
+ticket. viser's subprotocol (``viser-v<version>``) is passed through so the versions are still
+checked end to end. Each direction awaits its send, so a slow browser slows its own upstream
+socket and viser coalesces that view's pending updates (latest wins) instead of queueing.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+
+import websockets
+from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.typing import Subprotocol
+
+log = logging.getLogger("dfactory.viewer")
+# viser allows large messages (renders, big meshes); the relay must not be the limit.
+MAX_MESSAGE_BYTES = 50 * 1024 * 1024
+UNAVAILABLE = 1013  # "try again later": viser's client reconnects on its own
+
+
+async def relay(browser: WebSocket, upstream_url: str) -> None:
+    """Connect upstream, accept the browser with the same subprotocol and pump both ways."""
+    offered = [Subprotocol(p) for p in browser.scope.get("subprotocols", [])]
+    try:
+        upstream = await connect(
+            upstream_url,
+            subprotocols=offered or None,
+            compression=None,
+            max_size=MAX_MESSAGE_BYTES,
+            open_timeout=5,
+        )
+    except (OSError, TimeoutError, websockets.InvalidHandshake) as exc:
+        log.warning("viewer %s unreachable: %s", upstream_url.split("?")[0], exc)
+        await browser.accept()
+        await browser.close(code=UNAVAILABLE, reason="the viewer is unavailable; retrying")
+        return
+    await browser.accept(subprotocol=upstream.subprotocol)
+    down = asyncio.create_task(_downstream(upstream, browser))
+    up = asyncio.create_task(_upstream(browser, upstream))
+    try:
+        await asyncio.wait({down, up}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in (down, up):
+            task.cancel()
+        await asyncio.gather(down, up, return_exceptions=True)
+        code = upstream.close_code
+        reason = upstream.close_reason or ""
+        await upstream.close()
+        if browser.client_state is WebSocketState.CONNECTED:
+            with contextlib.suppress(RuntimeError, WebSocketDisconnect):
+                await browser.close(code=code if code and code >= 4000 else 1000, reason=reason)
+
+
+async def _downstream(upstream: ClientConnection, browser: WebSocket) -> None:
+    with contextlib.suppress(websockets.ConnectionClosed):
+        async for message in upstream:
+            if isinstance(message, bytes):
+                await browser.send_bytes(message)
+            else:
+                await browser.send_text(message)
+
+
+async def _upstream(browser: WebSocket, upstream: ClientConnection) -> None:
+    with contextlib.suppress(websockets.ConnectionClosed, WebSocketDisconnect):
+        while True:
+            message = await browser.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            data = message.get("bytes")
+            await upstream.send(data if data is not None else message.get("text", ""))

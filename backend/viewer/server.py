@@ -1,0 +1,264 @@
+"""The viewer process (``dfactory viewer``): one viser server, one 3D view per connection.
+
+Browsers never reach it directly: the API authenticates them, mints a signed ticket naming the
+robot, the user and the mode, and proxies the WebSocket here with ``?ticket=`` on the
+handshake. A connection without a valid ticket is closed with code 4403. Each accepted
+connection gets a `RobotView`; the `StateFeed` subscribes to the robots being viewed, poses
+each new state once (`RobotPoser`) and updates every view of that robot.
+
+Gizmo drags of the driving tutor are published on the tutor's event channel as
+``{"type": "viewer_target", …}``; their teleop page turns them into ``command`` messages on
+its own socket, so one sequence of commands (and one deadman) per robot stays the rule.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import logging
+import signal
+import socket
+import threading
+import time
+from collections import defaultdict
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+import numpy as np
+import orjson
+import redis
+import redis.asyncio as aioredis
+import viser
+
+from backend.config import Settings
+from backend.queue.signals import user_channel
+from backend.viewer import registry
+from backend.viewer.feed import StateFeed
+from backend.viewer.scene import Poses, RobotPoser, WorkcellGeometry, home_state
+from backend.viewer.tickets import InvalidTicket, Ticket, verify
+from backend.viewer.view import RobotView, add_workcell
+
+log = logging.getLogger("dfactory.viewer")
+REFUSED = 4403
+
+
+def handshake_query(server: viser.ViserServer, client_id: int) -> dict[str, list[str]]:
+    """The query parameters of a client's WebSocket handshake.
+
+    viser hands connect callbacks only a client id; the handshake request lives on its
+    websocket server's connection table (viser 1.x), the one place it is kept.
+    """
+    connection = server._websock_server._live_connections.get(client_id)
+    request = getattr(connection, "request", None)
+    if request is None:
+        return {}
+    return parse_qs(urlsplit(request.path).query)
+
+
+class ViewerServer:
+    """A viser server showing the robots of some fleet shards.
+
+    Args:
+        settings: the process settings (Redis, secret, frame cap).
+        host, port: where viser listens (port 0 picks a free one).
+        url: how the API reaches this process (``ws://host:port``); registered in Redis.
+        shards: fleet shards served; None serves all.
+    """
+
+    def __init__(
+        self,
+        settings: Settings,
+        *,
+        host: str,
+        port: int,
+        url: str | None = None,
+        shards: tuple[int, ...] | None = None,
+    ) -> None:
+        self.settings = settings
+        self.secret = settings.secret_key
+        self.shards = shards
+        self.redis = redis.Redis.from_url(settings.require_redis_url())
+        self.geometry = WorkcellGeometry()
+        self.poser = RobotPoser(self.geometry)
+        self.home = self.poser.pose(home_state(self.poser))
+        self.views: dict[str, set[RobotView]] = defaultdict(set)
+        self.view_by_client: dict[int, RobotView] = {}
+        self.last_poses: dict[str, Poses] = {}
+        self.lock = threading.Lock()
+        self._events: aioredis.Redis | None = None
+        self._pending_closes: set[asyncio.Task[None]] = set()
+        # viser prints a banner with its own URL, which browsers must not use: keep it quiet.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.viser = viser.ViserServer(host=host, port=port, verbose=False)
+        self.port = self.viser.get_port()
+        self.url = url or f"ws://{host}:{self.port}"
+        self.viser.gui.configure_theme(
+            show_logo=False, show_share_button=False, control_width="small"
+        )
+        add_workcell(self.viser, self.poser)
+        self.loop = self.viser._event_loop
+        self.pending: dict[str, dict[str, Any]] = {}
+        self.draw_scheduled = False
+        self.feed = StateFeed(self.redis, self._offer, settings.viewer_max_fps)
+        self.viser.on_client_connect(self._connected)
+        self.viser.on_client_disconnect(self._disconnected)
+        self._stop = threading.Event()
+        self._heartbeat = threading.Thread(target=self._beat, name="viewer-heartbeat", daemon=True)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        self.feed.start()
+        self._heartbeat.start()
+        self._register()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.feed.stop()
+        self._heartbeat.join(timeout=5)
+        with contextlib.suppress(redis.RedisError):
+            self.redis.hdel(registry.REGISTRY_KEY, self.url)
+        if self._events is not None:
+            closing = asyncio.run_coroutine_threadsafe(self._events.aclose(), self.loop)
+            with contextlib.suppress(Exception):
+                closing.result(timeout=2)
+        self.viser.stop()
+        self.redis.close()
+
+    def _register(self) -> None:
+        with self.lock:
+            views = len(self.view_by_client)
+        self.redis.hset(registry.REGISTRY_KEY, self.url, registry.encode_entry(self.shards, views))
+
+    def _beat(self) -> None:
+        while not self._stop.wait(registry.HEARTBEAT_PERIOD_S):
+            try:
+                self._register()
+            except redis.RedisError:
+                log.warning("viewer heartbeat failed", exc_info=True)
+
+    # ------------------------------------------------------------------ connections
+
+    async def _connected(self, client: viser.ClientHandle) -> None:
+        query = handshake_query(self.viser, client.client_id)
+        try:
+            ticket = verify(self.secret, (query.get("ticket") or [""])[0])
+        except (InvalidTicket, KeyError, ValueError) as exc:
+            self._refuse(client, str(exc))
+            return
+        if self.shards is not None and _shard_of(ticket.robot_id) not in self.shards:
+            self._refuse(client, f"this viewer does not serve robot {ticket.robot_id}")
+            return
+        with self.lock:
+            initial = self.last_poses.get(ticket.robot_id, self.home)
+        view = RobotView(client, ticket, self.geometry, initial, self._relay_target)
+        with self.lock:
+            self.views[ticket.robot_id].add(view)
+            self.view_by_client[client.client_id] = view
+        self.feed.want(ticket.robot_id)
+
+    def _refuse(self, client: viser.ClientHandle, reason: str) -> None:
+        connection = self.viser._websock_server._live_connections.get(client.client_id)
+        if connection is None:
+            return
+        task = asyncio.get_running_loop().create_task(connection.close(REFUSED, reason[:120]))
+        # Keep a reference until the close completes (the loop holds tasks weakly).
+        self._pending_closes.add(task)
+        task.add_done_callback(self._pending_closes.discard)
+
+    async def _disconnected(self, client: viser.ClientHandle) -> None:
+        with self.lock:
+            view = self.view_by_client.pop(client.client_id, None)
+            if view is None:
+                return
+            watchers = self.views[view.ticket.robot_id]
+            watchers.discard(view)
+            if not watchers:
+                del self.views[view.ticket.robot_id]
+        self.feed.unwant(view.ticket.robot_id)
+
+    # ------------------------------------------------------------------ state and input
+
+    def _offer(self, robot_id: str, state: dict[str, Any]) -> None:
+        """Called on the feed's thread: keep the newest state, draw it on viser's loop.
+
+        Drawing on the loop's own thread keeps each message push from waking that loop (and
+        handing the interpreter lock back and forth) once per view and frame.
+        """
+        with self.lock:
+            self.pending[robot_id] = state
+            if self.draw_scheduled:
+                return
+            self.draw_scheduled = True
+        self.loop.call_soon_threadsafe(self._draw_pending)
+
+    def _draw_pending(self) -> None:
+        with self.lock:
+            pending, self.pending = self.pending, {}
+            self.draw_scheduled = False
+        for robot_id, state in pending.items():
+            try:
+                self._draw(robot_id, state)
+            except Exception:  # one bad state must not stop the other robots' views
+                log.exception("drawing a state of %s failed", robot_id)
+
+    def _draw(self, robot_id: str, state: dict[str, Any]) -> None:
+        poses = self.poser.pose(state)
+        with self.lock:
+            self.last_poses[robot_id] = poses
+            views = list(self.views.get(robot_id, ()))
+        for view in views:
+            with contextlib.suppress(RuntimeError):  # the client left while we drew
+                view.update(poses)
+
+    async def _relay_target(
+        self, ticket: Ticket, arm: int, phase: str, pos: np.ndarray, quat: np.ndarray
+    ) -> None:
+        if ticket.mode != "drive":
+            return
+        if self._events is None:
+            # Created on first use, on viser's event loop, where every relay runs.
+            self._events = aioredis.Redis.from_url(self.settings.require_redis_url())
+        message = {
+            "type": "viewer_target",
+            "robot_id": ticket.robot_id,
+            "arm": arm,
+            "phase": phase,
+            "pos": [float(v) for v in pos],
+            "quat": [float(v) for v in quat],
+            "t_viewer": time.time() * 1000.0,
+        }
+        await self._events.publish(user_channel(ticket.user_id), orjson.dumps(message))
+
+
+def _shard_of(robot_id: str) -> int:
+    """Shard number of a fleet robot id such as ``s01-r007``."""
+    return int(robot_id.split("-", 1)[0].removeprefix("s"))
+
+
+def run_viewer(
+    settings: Settings,
+    *,
+    host: str,
+    port: int,
+    url: str | None,
+    shards: tuple[int, ...] | None,
+) -> int:
+    """Entry point of ``dfactory viewer``: serve until SIGTERM/SIGINT; returns the exit status."""
+    logging.basicConfig(level=logging.WARNING)
+    server = ViewerServer(settings, host=host, port=port, url=url, shards=shards)
+    stopped = threading.Event()
+
+    def on_signal(_signum: int, _frame: object) -> None:
+        stopped.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    server.start()
+    print(f"viewer     {server.url} ({socket.gethostname()})", flush=True)
+    try:
+        stopped.wait()
+    finally:
+        server.stop()
+    return 0

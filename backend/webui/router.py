@@ -1,0 +1,40 @@
+"""Page routes: each serves one static page of ``webui/``; the page's script signs in and
+calls the API, so the pages themselves hold no data and need no server-side checks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fastapi import APIRouter
+from fastapi.responses import FileResponse
+
+WEBUI_DIR = Path(__file__).resolve().parent.parent.parent / "webui"
+router = APIRouter(tags=["pages"], include_in_schema=False)
+
+
+def _page(name: str) -> FileResponse:
+    return FileResponse(WEBUI_DIR / name, headers={"Cache-Control": "no-cache"})
+
+
+@router.get("/tutor")
+def tutor_home() -> FileResponse:
+    """Join or leave the queue, the current robot, my episodes."""
+    return _page("tutor.html")
+
+
+@router.get("/teleop")
+def teleop() -> FileResponse:
+    """Drive the assigned robot: 3D view, keyboard, gamepad and gizmo input."""
+    return _page("teleop.html")
+
+
+@router.get("/robots")
+def robots() -> FileResponse:
+    """The fleet for supervisors, each robot with a link to its read-only view."""
+    return _page("robots.html")
+
+
+@router.get("/robots/{robot_id}")
+def robot_view(robot_id: str) -> FileResponse:
+    """A read-only 3D view of one robot (supervisors and admins)."""
+    return _page("robot.html")
