@@ -14,7 +14,7 @@ import numpy as np
 import redis
 
 from sim_fleet import bus
-from sim_fleet.shard import Shard
+from sim_fleet.shard import Shard, tune_collector_for_ticks
 
 COMMAND_HZ = 30.0
 
@@ -88,6 +88,7 @@ def _measure(
     feeder.start()
     ready.set()
     time.sleep(0.2)
+    tune_collector_for_ticks()  # as `dfactory fleet` does
     shard.tick_ms.clear()
     shard.phase_s = dict.fromkeys(shard.phase_s, 0.0)
     ticks = round(seconds / shard.period_s)
