@@ -36,7 +36,7 @@ from sim_fleet.cameras import CameraRequestError, CameraRig, parse_request
 from sim_fleet.frames import RobotFrame
 from sim_fleet.recording import EpisodeRecorder, RecordedFile, recover_partials
 from sim_fleet.robot import teleop_mapping
-from sim_fleet.robot.commands import InvalidCommandError, RobotCommand
+from sim_fleet.robot.commands import InvalidCommandError, RobotCommand, parse_command
 from sim_fleet.tasks.base import TaskProgress
 from sim_fleet.tasks.registry import UnknownTaskError, get_task
 from sim_fleet.world import World
@@ -280,8 +280,6 @@ class Shard:
         added to the current targets) and ``hand`` (operator hand poses mapped one-to-one
         through the clutch mapping of `teleop_mapping`).
         """
-        from sim_fleet.robot.commands import parse_command
-
         kind = payload.get("kind", "target")
         body = {
             k: payload[k] for k in ("pos", "quat", "gripper", "joints", "active") if k in payload

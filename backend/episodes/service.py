@@ -55,8 +55,15 @@ def filter_episodes(query: AnySelect, f: EpisodeFilter) -> AnySelect:
     return query
 
 
+def duration_s(episode: Episode) -> float | None:
+    """Recorded length in [s], None while recording."""
+    if episode.ended_at is None:
+        return None
+    return (episode.ended_at - episode.started_at).total_seconds()
+
+
 def to_public(episode: Episode, task: str, markers: list[SubtaskMarker]) -> EpisodePublic:
-    duration = (episode.ended_at - episode.started_at).total_seconds() if episode.ended_at else None
+    duration = duration_s(episode)
     return EpisodePublic(
         id=episode.id,
         robot_id=episode.robot_id,
@@ -140,7 +147,7 @@ def soft_delete(db: Session, episode: Episode) -> None:
 
 
 def trim(db: Session, episode: Episode, start_s: float, end_s: float) -> None:
-    duration = (episode.ended_at - episode.started_at).total_seconds() if episode.ended_at else None
+    duration = duration_s(episode)
     if duration is not None and start_s >= duration:
         raise InvalidInput(
             f"start_s {start_s} is past the episode's end",

@@ -35,6 +35,13 @@ def ensure_robot(db: Session, robot_id: str, shard: int) -> Robot:
     return robot
 
 
+def robots_online(client: redis.Redis, heartbeat_timeout_s: float) -> int:
+    """How many robots have a heartbeat younger than the timeout."""
+    now = time.time()
+    entries = bus.decode_registry(client.hgetall(bus.ROBOTS_KEY))
+    return sum(e.online(now, heartbeat_timeout_s) for e in entries)
+
+
 def robot_views(db: Session, client: redis.Redis, heartbeat_timeout_s: float) -> list[RobotPublic]:
     """Every robot known to the registry or the database, with its live state."""
     now = time.time()

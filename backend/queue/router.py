@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import time
-
 from fastapi import APIRouter, Request
 from sqlalchemy import select
 
 from backend.auth.dependencies import Staff, TutorOnly
 from backend.dependencies import RedisDep, SessionDep, SettingsDep, on_commit
 from backend.fleet.models import Task
+from backend.fleet.service import robots_online
 from backend.queue import service
 from backend.queue.matcher import release
 from backend.queue.models import SessionStatus, TeleopSession
@@ -20,16 +19,8 @@ from backend.queue.schemas import (
     QueueStatusPublic,
     SessionInfo,
 )
-from sim_fleet import bus
 
 router = APIRouter(prefix="/api", tags=["queue"])
-
-
-def robots_online(client: RedisDep, timeout_s: float) -> int:
-    now = time.time()
-    return sum(
-        e.online(now, timeout_s) for e in bus.decode_registry(client.hgetall(bus.ROBOTS_KEY))
-    )
 
 
 @router.post("/queue/join", response_model=QueueStatusPublic)

@@ -21,6 +21,7 @@ from starlette.websockets import WebSocketDisconnected
 from backend.auth.dependencies import AnyUser, resolve_principal
 from backend.auth.models import Role
 from backend.fleet.models import Task
+from backend.fleet.service import robots_online
 from backend.kit.errors import DFactoryError
 from backend.queue import service as queue_service
 from backend.queue import signals
@@ -133,12 +134,8 @@ class TutorConnection(Client):
             self.send(queue)
 
     def _robots_online(self) -> int:
-        client = self.app.state.redis
-        timeout = self.app.state.settings.heartbeat_timeout_s
-        now = time.time()
-        return sum(
-            e.online(now, timeout) for e in bus.decode_registry(client.hgetall(bus.ROBOTS_KEY))
-        )
+        settings = self.app.state.settings
+        return robots_online(self.app.state.redis, settings.heartbeat_timeout_s)
 
     # ------------------------------------------------------------------ messages
 
