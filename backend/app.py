@@ -81,7 +81,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.redis = connect(settings.require_redis_url())
         app.state.celery = make_celery(settings.require_redis_url())
         app.state.aioredis = aioredis.Redis.from_url(settings.require_redis_url())
-        app.state.hub = Hub(app.state.aioredis)
+        app.state.hub = Hub(settings.require_redis_url())
         await app.state.hub.start()
         app.state.matcher = Matcher(app.state.redis, app.state.session_factory, settings)
         app.state.matcher.start()

@@ -61,6 +61,10 @@ def bench_teleop(
         str | None, typer.Option(help="use this running stack instead of a private one")
     ] = None,
     seed: Annotated[int, typer.Option(help="seed of the bots' styles")] = 0,
+    bot_processes: Annotated[
+        int | None,
+        typer.Option(help="processes running the bots (default: one per core, at most 4)", min=1),
+    ] = None,
     json_output: Annotated[
         bool, typer.Option("--json", help="print JSON (the only format)")
     ] = True,
@@ -68,7 +72,10 @@ def bench_teleop(
     """Bot tutors teleoperating through the public protocol: latency, throughput, losses."""
     from backend.bots.bench import run_teleop_benchmark
 
-    typer.echo(json.dumps(run_teleop_benchmark(sessions, seconds, task=task, url=url, seed=seed)))
+    result = run_teleop_benchmark(
+        sessions, seconds, task=task, url=url, seed=seed, bot_processes=bot_processes
+    )
+    typer.echo(json.dumps(result))
 
 
 @bench_app.command("viewer")

@@ -170,6 +170,7 @@ def bot(
     auth: Annotated[str, typer.Option(help="log in with 'password' or per-run 'token's")] = (
         "password"
     ),
+    processes: Annotated[int, typer.Option(help="worker processes sharing the bots", min=1)] = 1,
 ) -> None:
     """Run scripted bot tutors (bot-000, …) that teleoperate through the public protocol."""
     from backend.bots.runner import run_bot_tutors
@@ -197,6 +198,7 @@ def bot(
         duration_s=seconds,
         seed=seed,
         auth="token" if auth == "token" else "password",
+        processes=processes,
     )
     typer.echo(json.dumps(summary))
     raise typer.Exit(0 if summary["errors"] == 0 else 1)

@@ -72,12 +72,11 @@ def _measure(
     shard = Shard(client, shard=90, n_robots=robots, episodes_dir=episodes)
     shard.start()
     for slot in shard.slots:
-        stream = bus.control_stream(slot.robot_id)
         session = f"bench-{slot.robot_id}"
-        client.xadd(
-            stream, bus.encode_control("assign", task=task, session=session, seed=slot.index)
+        bus.send_control(
+            client, slot.robot_id, "assign", task=task, session=session, seed=slot.index
         )
-        client.xadd(stream, bus.encode_control("start_episode", session=session))
+        bus.send_control(client, slot.robot_id, "start_episode", session=session)
     shard.run(max_ticks=2)  # apply the control requests before timing
     ready = mp.get_context("spawn").Event()
     feeder = mp.get_context("spawn").Process(

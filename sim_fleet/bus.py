@@ -5,12 +5,19 @@
 | ``fleet:robots``      | hash id → JSON       | registry; heartbeat older than 3 s = offline |
 | ``fleet:shards``      | hash shard → JSON    | shard registry (pid, robots, heartbeat)      |
 | ``robot:{id}:cmd``    | pub/sub, msgpack     | teleop/policy commands, latest wins          |
-| ``robot:{id}:state``  | pub/sub, msgpack     | robot state, latest wins, carries last seq   |
+| ``robot:{id}:state``  | pub/sub, JSON        | robot state, latest wins, carries last seq   |
 | ``robot:{id}:control``| stream               | reliable control-plane requests              |
+| ``robot:{id}:ctl``    | pub/sub, empty       | "a control request is waiting" (a hint)      |
 | ``fleet:events``      | stream, group ``api``| episode_started/finished, fault, needs_help  |
 
 Latest-wins traffic is pub/sub (a late message is worthless); anything whose loss would
 lose data goes through a stream and is acknowledged after its effect is committed.
+
+A shard reads a robot's control stream in the tick after its ``ctl`` hint, and every stream
+every few ticks in case a hint was lost, rather than all of them on every tick.
+
+A state is already the ``state`` message tutors receive (docs/protocol.md), JSON with its
+arrays as float32, so the API forwards its bytes to browsers without decoding them.
 """
 
 from __future__ import annotations
@@ -64,8 +71,38 @@ def control_stream(rid: str) -> str:
     return f"robot:{rid}:control"
 
 
+def control_hint_channel(rid: str) -> str:
+    return f"robot:{rid}:ctl"
+
+
+def send_control(client: Any, rid: str, kind: str, **body: Any) -> None:
+    """Append a control request to the robot's stream, then hint its shard to read it.
+
+    Args:
+        client: a synchronous redis-py client.
+    """
+    pipe = client.pipeline(transaction=False)
+    pipe.xadd(
+        control_stream(rid), encode_control(kind, **body), maxlen=CONTROL_MAXLEN, approximate=True
+    )
+    pipe.publish(control_hint_channel(rid), b"")
+    pipe.execute()
+
+
 def pack(message: dict[str, Any]) -> bytes:
     return msgpack.packb(message, use_bin_type=True)  # type: ignore[no-any-return]
+
+
+def encode_state(message: dict[str, Any]) -> bytes:
+    """A ``state`` message as JSON; numpy arrays are written as lists."""
+    return orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def decode_state(payload: bytes) -> dict[str, Any]:
+    value = orjson.loads(payload)
+    if not isinstance(value, dict):
+        raise ValueError("state message is not an object")
+    return value
 
 
 def unpack(payload: bytes) -> dict[str, Any]:

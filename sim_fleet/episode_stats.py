@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["EpisodeStats", "ee_interval_speeds", "summarize_motion"]
+__all__ = ["EpisodeStats", "MotionTrace", "ee_interval_speeds", "summarize_motion"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,3 +123,35 @@ def summarize_motion(
         p95_ee_speed_m_s=float(np.percentile(speed[timed], 95)),
         idle_fraction=float(np.sum(dt[still & timed]) / duration_s),
     )
+
+
+class MotionTrace:
+    """The frame times, end-effector positions and gripper openings of an episode as it is
+    recorded, so its `EpisodeStats` need not be read back from the file.
+
+    Rows live in one growing (capacity, 9) float64 buffer: t_s, ee_pos (2×3), gripper (2).
+    """
+
+    def __init__(self, capacity: int = 1024) -> None:
+        self._rows = np.empty((max(capacity, 1), 9))
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, t_s: float, ee_pos: np.ndarray, gripper: np.ndarray) -> None:
+        """Add one frame: ee_pos (2, 3) in [m], gripper (2,) in [0, 1]."""
+        if self._n == self._rows.shape[0]:
+            grown = np.empty((2 * self._n, 9))
+            grown[: self._n] = self._rows
+            self._rows = grown
+        row = self._rows[self._n]
+        row[0] = t_s
+        row[1:7] = ee_pos.reshape(6)
+        row[7:9] = gripper
+        self._n += 1
+
+    def summary(self) -> EpisodeStats:
+        """`summarize_motion` of the frames appended so far."""
+        rows = self._rows[: self._n]
+        return summarize_motion(rows[:, 0], rows[:, 1:7].reshape(-1, 2, 3), rows[:, 7:9])

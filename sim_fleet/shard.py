@@ -3,12 +3,18 @@
 Each tick (``1 / control_hz`` of sim time, paced to wall time divided by ``speed``):
 
 1. drain the latest teleop/policy command per robot from pub/sub (latest wins) and apply it;
-2. read reliable control requests from each robot's stream (assign, start/stop episode, …),
+2. step the physics of every robot (`World.step`);
+3. detect subtasks and success (every 5th tick);
+4. publish state: for a driven robot on every tick that applied a new command, otherwise
+   often enough for ``STATE_MIN_HZ``; for an idle robot every 10th tick;
+5. read reliable control requests (assign, start/stop episode, …) from the streams of the
+   robots hinted since the last tick, and of every robot each ``CONTROL_SWEEP_EVERY`` ticks;
    acknowledge each after its effect is applied;
-3. step the physics of every robot (`World.step`);
-4. record a frame for every robot in an episode, detect subtasks and success;
-5. publish state (every tick for robots someone drives, every 10th tick for idle ones) and
-   refresh the registry heartbeat once per second.
+6. record a frame for every robot in an episode and refresh the registry heartbeat once per
+   second.
+
+State goes out before control requests and recording: a tutor's command → state latency is
+the wait for the next tick plus the command and physics phases only.
 
 Episode files are finished (fsync, rename) on a background thread so the disk never stalls
 the clock; ``episode_finished`` is emitted once the file is durable.
@@ -33,8 +39,11 @@ import redis
 
 from sim_fleet import bus
 from sim_fleet.cameras import CameraRequestError, CameraRig, parse_request
+from sim_fleet.episode_stats import MotionTrace
 from sim_fleet.frames import RobotFrame
 from sim_fleet.recording import EpisodeRecorder, RecordedFile, recover_partials
+from sim_fleet.resp import Endpoint, PubSubSocket
+from sim_fleet.resp import publish as resp_publish
 from sim_fleet.robot import teleop_mapping
 from sim_fleet.robot.commands import InvalidCommandError, RobotCommand, parse_command
 from sim_fleet.tasks.base import TaskProgress
@@ -45,7 +54,11 @@ log = logging.getLogger("dfactory.fleet")
 
 MODEL_VERSION = "sonny-1"
 IDLE_PUBLISH_EVERY = 10
+# Least state rate of a driven robot in [Hz]; ticks that apply a new command publish anyway.
+STATE_MIN_HZ = 30.0
 PROGRESS_EVERY = 5
+# Every stream is read this often in ticks, for hints lost (a Redis reconnect) or never sent.
+CONTROL_SWEEP_EVERY = 10
 HEARTBEAT_PERIOD_S = 1.0
 OUTCOMES = ("success", "failure", "discard")
 
@@ -71,6 +84,11 @@ class RobotSlot:
     last_error: str | None = None
     hand: list[teleop_mapping.TeleopState | None] = field(default_factory=lambda: [None, None])
     markers: list[dict[str, Any]] = field(default_factory=list)
+    motion: MotionTrace | None = None
+    # A command applied since the last published state, which must carry its seq.
+    fresh_command: bool = False
+    # Publishes owed towards STATE_MIN_HZ; one is due when it reaches 1.
+    state_credit: float = 0.0
 
     @property
     def channel(self) -> bytes:
@@ -125,7 +143,12 @@ class Shard:
             ("commands", "control", "physics", "recording", "publish"), 0.0
         )
         self._finisher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="finish")
-        self._pubsub = client.pubsub(ignore_subscribe_messages=True)
+        self._commands = PubSubSocket(
+            Endpoint.from_client(client),
+            [f"robot:s{shard:02d}-r*:cmd", f"robot:s{shard:02d}-r*:ctl"],
+        )
+        self._control_hinted: set[str] = set()
+        self._state_credit_per_tick = STATE_MIN_HZ / control_hz
         self._control_ids = {bus.control_stream(s.robot_id): ">" for s in self.slots}
         self._last_heartbeat = 0.0
         self._state_publisher = _reply_off_connection(client)
@@ -168,7 +191,7 @@ class Shard:
         # Requests delivered before a crash but never acknowledged are applied first.
         self._read_control({stream: "0" for stream in self._control_ids})
         if self.slots:
-            self._pubsub.psubscribe(f"robot:s{self.shard:02d}-r*:cmd")
+            self._commands.connect()
         self._heartbeat(force=True)
 
     def close(self) -> None:
@@ -178,7 +201,7 @@ class Shard:
                 self._finish_episode(slot, "failure", reason="shard stopped")
         self._finisher.shutdown(wait=True)
         self.cameras.close()
-        self._pubsub.close()
+        self._commands.close()
         self._state_publisher.disconnect()
         self._control_conn.disconnect()
         if self.slots:
@@ -205,38 +228,48 @@ class Shard:
         t0 = clock()
         self._drain_commands()
         t1 = clock()
-        self._read_control(self._control_ids)
-        t2 = clock()
         self.world.step()
         frames = self.world.frames()
+        t2 = clock()
+        if self.tick % PROGRESS_EVERY == 0:
+            self._update_progress(frames)
+        self._publish(frames)
         t3 = clock()
+        if self.tick % CONTROL_SWEEP_EVERY == 0:
+            self._control_hinted.clear()
+            self._read_control(self._control_ids)
+        elif self._control_hinted:
+            hinted = {bus.control_stream(rid): ">" for rid in self._control_hinted}
+            self._control_hinted.clear()
+            self._read_control(hinted)
+        t4 = clock()
         self._record(frames)
         if self.cameras.requests:
             recorders = {s.index: s.recorder for s in self.slots if s.recorder is not None}
             self.cameras.render_due(self.world.datas, recorders)
-        t4 = clock()
-        self._publish(frames)
         self._heartbeat()
         t5 = clock()
         phases = self.phase_s
         phases["commands"] += t1 - t0
-        phases["control"] += t2 - t1
-        phases["physics"] += t3 - t2
-        phases["recording"] += t4 - t3
-        phases["publish"] += t5 - t4
+        phases["physics"] += t2 - t1
+        phases["publish"] += t3 - t2
+        phases["control"] += t4 - t3
+        phases["recording"] += t5 - t4
         self.tick += 1
 
     # ------------------------------------------------------------------ inputs
 
     def _drain_commands(self) -> None:
         latest: dict[str, tuple[dict[str, Any], float]] = {}
-        while True:
-            message = self._pubsub.get_message(timeout=0.0)
-            if message is None:
-                break
-            rid = message["channel"].decode().split(":")[1]
+        arrived_s = time.time()
+        for channel, data in self._commands.drain():
+            rid = channel.decode().split(":")[1]
+            if channel.endswith(b":ctl"):
+                if rid in self.by_id:
+                    self._control_hinted.add(rid)
+                continue
             try:
-                latest[rid] = (bus.unpack(message["data"]), time.time())
+                latest[rid] = (bus.unpack(data), arrived_s)
             except ValueError:
                 continue
         for rid, (payload, arrived_s) in latest.items():
@@ -264,6 +297,7 @@ class Shard:
             slot.state = slot.mode if slot.mode == "policy" else "teleop"
         slot.last_seq = seq
         slot.last_client_t = float(payload.get("t_client", 0.0))
+        slot.fresh_command = True
         if slot.recorder is not None:
             slot.recorder.write_command(
                 self.world.time_s(slot.index),
@@ -325,7 +359,7 @@ class Shard:
         if not streams:
             return
         if streams is self._control_ids:
-            # The per-tick read: the same 100-key command every time, packed once.
+            # The sweep: the same 100-key command every time, packed once.
             self._control_conn.send_packed_command(self._control_command, check_health=False)
             replies = _stream_entries(self._control_conn.read_response())
         else:
@@ -401,7 +435,8 @@ class Shard:
                 self.cameras.disable(slot.index)
         elif kind == "load_policy":
             slot.mode = "policy"
-        self._heartbeat(force=True)
+        # The registry shows the change now, not at the next heartbeat.
+        self.client.hset(bus.ROBOTS_KEY, slot.robot_id, self._registry_entry(slot))
 
     @staticmethod
     def _new_seed() -> int:
@@ -444,6 +479,7 @@ class Shard:
         slot.episode_id = episode_id
         slot.progress = TaskProgress(get_task(slot.task), self.world.object_names)
         slot.markers = []
+        slot.motion = MotionTrace()
         slot.hand = [None, None]
         slot.last_seq = -1
         if slot.index in self.cameras.requests:
@@ -487,7 +523,8 @@ class Shard:
             "subtask_markers": tutor_markers,
             "ended_at": time.time(),
         }
-        slot.recorder, slot.episode_id, slot.progress = None, None, None
+        motion = slot.motion
+        slot.recorder, slot.episode_id, slot.progress, slot.motion = None, None, None, None
         if outcome == "discard":
             recorder.abort()
             self._emit("episode_finished", **fields, file_path=None)
@@ -508,6 +545,7 @@ class Shard:
                 sha256=recorded.sha256,
                 frame_count=recorded.frame_count,
                 duration_s=recorded.duration_s,
+                motion=_motion_summary(motion),
             )
 
         self._finisher.submit(finish)
@@ -523,12 +561,21 @@ class Shard:
                 self._reset(slot, slot.task, self._new_seed())
                 continue
             slot.recorder.write_frame(frame)
-            # Subtask and success checks at 10 Hz: 0.1 s resolution, a fifth of the cost.
-            if slot.progress is not None and self.tick % PROGRESS_EVERY == 0:
-                for name in slot.progress.update(frame):
-                    slot.recorder.write_event(
-                        frame.t_s, "subtask", {"name": name, "source": "sim", "t_s": frame.t_s}
-                    )
+            if slot.motion is not None:
+                slot.motion.append(frame.t_s, frame.ee_pos, frame.gripper)
+
+    def _update_progress(self, frames: list[RobotFrame]) -> None:
+        """Subtask and success checks, at 10 Hz: 0.1 s resolution for a fifth of the cost."""
+        for slot in self.slots:
+            if slot.recorder is None or slot.progress is None:
+                continue
+            frame = frames[slot.index]
+            if not np.all(np.isfinite(frame.qpos)):
+                continue  # `_record` ends the episode
+            for name in slot.progress.update(frame):
+                slot.recorder.write_event(
+                    frame.t_s, "subtask", {"name": name, "source": "sim", "t_s": frame.t_s}
+                )
 
     # ------------------------------------------------------------------ outputs
 
@@ -536,55 +583,67 @@ class Shard:
         batch: list[bytes] = []
         publish_idle = self.tick % IDLE_PUBLISH_EVERY == 0
         for slot in self.slots:
-            if not (slot.driven() or publish_idle):
+            if slot.driven():
+                slot.state_credit += self._state_credit_per_tick
+                if not slot.fresh_command and slot.state_credit < 1.0:
+                    continue
+                slot.state_credit = max(0.0, slot.state_credit - 1.0)
+                slot.fresh_command = False
+            elif not publish_idle:
                 continue
-            frame = frames[slot.index]
-            progress = slot.progress
-            message = {
-                "robot_id": slot.robot_id,
-                "state": slot.state,
-                "task": slot.task,
-                "episode_id": slot.episode_id,
-                "t_s": frame.t_s,
-                "seq": slot.last_seq,
-                "t_client": slot.last_client_t,
-                "ee_pos": frame.ee_pos.ravel().tolist(),
-                "ee_quat": frame.ee_quat.ravel().tolist(),
-                "target_pos": frame.target_pos.ravel().tolist(),
-                "target_quat": frame.target_quat.ravel().tolist(),
-                "gripper": frame.gripper.tolist(),
-                "qpos": frame.qpos.tolist(),
-                "object_pos": frame.object_pos.ravel().tolist(),
-                "object_quat": frame.object_quat.ravel().tolist(),
-                "clamped": frame.clamped.tolist(),
-                "subtasks_done": progress.done.tolist() if progress else [],
-                "success": bool(progress.success) if progress else False,
-                "rejected": slot.rejected,
-                "error": slot.last_error,
-            }
-            batch.append(_resp_publish(slot.channel, bus.pack(message)))
+            batch.append(resp_publish(slot.channel, bus.encode_state(self._state(slot, frames))))
         if batch:
             self._state_publisher.send_packed_command([b"".join(batch)], check_health=False)
+
+    def _state(self, slot: RobotSlot, frames: list[RobotFrame]) -> dict[str, Any]:
+        """The ``state`` message of one robot (docs/protocol.md)."""
+        frame = frames[slot.index]
+        progress = slot.progress
+        f32 = np.float32
+        return {
+            "type": "state",
+            "robot_id": slot.robot_id,
+            "state": slot.state,
+            "task": slot.task,
+            "episode_id": slot.episode_id,
+            "t_s": frame.t_s,
+            "seq": slot.last_seq,
+            "t_client": slot.last_client_t,
+            "ee_pos": frame.ee_pos.astype(f32).ravel(),
+            "ee_quat": frame.ee_quat.astype(f32).ravel(),
+            "target_pos": frame.target_pos.astype(f32).ravel(),
+            "target_quat": frame.target_quat.astype(f32).ravel(),
+            "gripper": frame.gripper.astype(f32),
+            "qpos": frame.qpos.astype(f32),
+            "qvel": frame.qvel.astype(f32),
+            "object_pos": frame.object_pos.astype(f32).ravel(),
+            "object_quat": frame.object_quat.astype(f32).ravel(),
+            "clamped": frame.clamped,
+            "subtasks_done": progress.done if progress else [],
+            "success": bool(progress.success) if progress else False,
+            "rejected": slot.rejected,
+            "error": slot.last_error,
+        }
 
     def _heartbeat(self, force: bool = False) -> None:
         now = time.monotonic()
         if not force and now - self._last_heartbeat < HEARTBEAT_PERIOD_S:
             return
         self._last_heartbeat = now
-        mapping = {
-            slot.robot_id: bus.encode_registry_entry(
-                self.shard,
-                slot.state,
-                slot.task,
-                session=slot.session,
-                episode_id=slot.episode_id,
-                mode=slot.mode,
-                pid=os.getpid(),
-            )
-            for slot in self.slots
-        }
+        mapping = {slot.robot_id: self._registry_entry(slot) for slot in self.slots}
         if mapping:
             self.client.hset(bus.ROBOTS_KEY, mapping=mapping)  # type: ignore[arg-type]
+
+    def _registry_entry(self, slot: RobotSlot) -> bytes:
+        return bus.encode_registry_entry(
+            self.shard,
+            slot.state,
+            slot.task,
+            session=slot.session,
+            episode_id=slot.episode_id,
+            mode=slot.mode,
+            pid=os.getpid(),
+        )
 
     def _emit(self, kind: str, **fields: Any) -> None:
         self.client.xadd(
@@ -612,14 +671,15 @@ def _stream_entries(reply: Any) -> list[tuple[str, list[tuple[bytes, dict[bytes,
     return result
 
 
-def _resp_publish(channel: bytes, payload: bytes) -> bytes:
-    """One PUBLISH in Redis' wire protocol (RESP2), built without redis-py's per-arg encoder."""
-    return b"*3\r\n$7\r\nPUBLISH\r\n$%d\r\n%s\r\n$%d\r\n%s\r\n" % (
-        len(channel),
-        channel,
-        len(payload),
-        payload,
-    )
+def _motion_summary(motion: MotionTrace | None) -> dict[str, float] | None:
+    """The episode's motion stats for the registry; None lets it read them from the file."""
+    if motion is None:
+        return None
+    try:
+        return motion.summary().as_dict()
+    except ValueError:
+        log.exception("motion summary failed")
+        return None
 
 
 def _reply_off_connection(client: redis.Redis) -> Any:

@@ -4,8 +4,8 @@ Unless given the URL of a running stack, the benchmark starts its own on free po
 temporary directory: a private Redis, a migrated and seeded SQLite database, the API
 (``dfactory api``) and one fleet shard with N robots (``dfactory fleet``), each process in its
 own process group so that all of them are stopped at the end. Once ``/api/health`` shows the
-robots online, N bots (one asyncio process, this one) queue, get a robot each and drive
-episodes for the given wall time at 30 commands per second each.
+robots online, N bots (one asyncio process per core, see `default_bot_processes`) queue,
+get a robot each and drive episodes for the given wall time at 30 commands per second each.
 
 The result adds to the bots' summary (see `backend.bots.runner.summarize`) the CPU each
 process used, in cores averaged over the run, which tells what dominates on a small machine,
@@ -138,6 +138,10 @@ class PrivateStack:
             proc.wait()
 
 
+def default_bot_processes(sessions: int) -> int:
+    return max(1, min(os.cpu_count() or 1, 4, -(-sessions // 25)))
+
+
 def run_teleop_benchmark(
     sessions: int,
     seconds: float,
@@ -146,6 +150,7 @@ def run_teleop_benchmark(
     url: str | None = None,
     seed: int = 0,
     command_hz: float = 30.0,
+    bot_processes: int | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and return its result object.
 
@@ -157,7 +162,11 @@ def run_teleop_benchmark(
             ``DFACTORY_*`` settings. None starts a private stack.
         seed: seeds the bots' styles and episodes.
         command_hz: commands per second per bot.
+        bot_processes: worker processes for the bots; None: one per core, at most 4, and
+            no more than one per 25 bots.
     """
+    if bot_processes is None:
+        bot_processes = default_bot_processes(sessions)
     if url is not None:
         from backend.preflight import load_settings
 
@@ -173,6 +182,7 @@ def run_teleop_benchmark(
             seed=seed,
             auth="token",
             command_hz=command_hz,
+            processes=bot_processes,
         )
         return {"stack": url, "seconds": seconds, "task": task, **result}
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-teleop-") as tmp:
@@ -184,7 +194,7 @@ def run_teleop_benchmark(
             accounts.ensure_bot_users(stack.database_url, stack.secret_key, sessions)
             cpu_before = {name: cpu_seconds(p.pid) for name, p in stack.processes.items()}
             machine_before = machine_busy_s()
-            own_before, wall_before = time.process_time(), time.monotonic()
+            wall_before = time.monotonic()
             result = runner.run_bot_tutors(
                 stack.database_url,
                 stack.secret_key,
@@ -196,13 +206,13 @@ def run_teleop_benchmark(
                 seed=seed,
                 auth="token",
                 command_hz=command_hz,
+                processes=bot_processes,
             )
             wall = time.monotonic() - wall_before
             cpu = {
                 f"cpu_cores_{name}": round((cpu_seconds(p.pid) - cpu_before[name]) / wall, 2)
                 for name, p in stack.processes.items()
             }
-            cpu["cpu_cores_bots"] = round((time.process_time() - own_before) / wall, 2)
             # Everything the machine did meanwhile: other processes and the kernel's loopback
             # network work compete for the same cores.
             cpu["cpu_cores_machine"] = round((machine_busy_s() - machine_before) / wall, 2)

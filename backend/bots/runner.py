@@ -1,17 +1,22 @@
-"""Run N bot tutors in one asyncio process and summarize what they did.
+"""Run N bot tutors in one or more asyncio processes and summarize what they did.
 
 `run_bots` drives already-authenticated bots (one `BotClient` each, gathered); `summarize`
 turns their reports into the one JSON object ``dfactory bot`` and ``dfactory bench teleop``
 print. `run_bot_tutors` is the whole ``dfactory bot`` command: accounts, authentication,
-the run, and the cleanup of its API tokens.
+the run (split over worker processes when asked), and the cleanup of its API tokens.
+
+Bots measure their own latency, so a bot process whose event loop is nearly always busy adds
+its own queueing to what it measures; several processes keep each loop mostly idle.
 """
 
 from __future__ import annotations
 
 import asyncio
+import multiprocessing
 import time
 from collections import Counter
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Literal
 
 import numpy as np
@@ -40,12 +45,15 @@ async def run_bots(
     seed: int = 0,
     command_hz: float = 30.0,
     arrival_interval_s: float = ARRIVAL_INTERVAL_S,
+    indices: Sequence[int] | None = None,
 ) -> list[BotReport]:
     """Run one bot per credential until each has finished its episodes or the time is up.
 
     Bots arrive one every arrival_interval_s in [s], as tutors starting a shift do, rather
-    than all logging in, connecting and queueing in the same instant.
+    than all logging in, connecting and queueing in the same instant. `indices` are the
+    bots' numbers in the whole run (their seeds and arrival slots); default 0, 1, ….
     """
+    numbers = list(range(len(credentials))) if indices is None else list(indices)
     bots = [
         BotClient(
             base_url,
@@ -57,7 +65,7 @@ async def run_bots(
             duration_s=duration_s,
             command_hz=command_hz,
         )
-        for k, creds in enumerate(credentials)
+        for k, creds in zip(numbers, credentials, strict=True)
     ]
     # A few registry queries at a time: a hundred at once would only queue in the API.
     registry_checks = asyncio.Semaphore(REGISTRY_CONCURRENCY)
@@ -66,7 +74,9 @@ async def run_bots(
         await asyncio.sleep(k * arrival_interval_s)
         return await bot.run(registry_checks)
 
-    return list(await asyncio.gather(*(arrive(k, bot) for k, bot in enumerate(bots))))
+    return list(
+        await asyncio.gather(*(arrive(k, bot) for k, bot in zip(numbers, bots, strict=True)))
+    )
 
 
 def _percentile(values: np.ndarray, q: float, digits: int = 2) -> float | None:
@@ -121,6 +131,50 @@ def _event_loop_runner() -> Any:
     return uvloop.run
 
 
+def _run_share(
+    base_url: str,
+    credentials: Sequence[Credentials],
+    indices: Sequence[int],
+    task: str,
+    options: dict[str, Any],
+) -> tuple[list[BotReport], float]:
+    """One worker process's bots; returns their reports and the process' CPU time in [s]."""
+    cpu_before = time.process_time()
+    reports = _event_loop_runner()(
+        run_bots(base_url, credentials, task, indices=indices, **options)
+    )
+    return reports, time.process_time() - cpu_before
+
+
+def run_bot_processes(
+    base_url: str,
+    credentials: Sequence[Credentials],
+    task: str,
+    processes: int,
+    **options: Any,
+) -> tuple[list[BotReport], float]:
+    """Run the bots round robin over `processes` worker processes (1: in this process).
+
+    Returns every bot's report, in bot order, and the CPU time in [s] the bots used.
+    """
+    if processes <= 1 or len(credentials) <= 1:
+        return _run_share(base_url, credentials, range(len(credentials)), task, options)
+    shares = [list(range(p, len(credentials), processes)) for p in range(processes)]
+    shares = [share for share in shares if share]
+    # Spawned, not forked: the parent may hold threads and connections of its own.
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=len(shares), mp_context=context) as pool:
+        futures = [
+            pool.submit(_run_share, base_url, [credentials[k] for k in share], share, task, options)
+            for share in shares
+        ]
+        results = [future.result() for future in futures]
+    by_index: dict[int, BotReport] = {}
+    for share, (reports, _) in zip(shares, results, strict=True):
+        by_index.update(zip(share, reports, strict=True))
+    return [by_index[k] for k in sorted(by_index)], sum(cpu for _, cpu in results)
+
+
 def run_bot_tutors(
     database_url: str,
     secret_key: str,
@@ -133,11 +187,13 @@ def run_bot_tutors(
     seed: int = 0,
     auth: AuthMode = "password",
     command_hz: float = 30.0,
+    processes: int = 1,
 ) -> dict[str, Any]:
     """Ensure `count` bot accounts exist, run them against the API at base_url, summarize.
 
     With ``auth="token"`` each bot gets an API token for this run, revoked at the end;
-    with ``"password"`` bots log in over HTTP with their derived password.
+    with ``"password"`` bots log in over HTTP with their derived password. `processes`
+    worker processes share the bots; the summary's ``cpu_cores_bots`` is their CPU.
     """
     usernames = accounts.ensure_bot_users(database_url, secret_key, count)
     if auth == "token":
@@ -146,18 +202,22 @@ def run_bot_tutors(
         credentials = accounts.password_credentials(secret_key, usernames)
     started = time.monotonic()
     try:
-        reports = _event_loop_runner()(
-            run_bots(
-                base_url,
-                credentials,
-                task,
-                episodes=episodes,
-                duration_s=duration_s,
-                seed=seed,
-                command_hz=command_hz,
-            )
+        reports, cpu_s = run_bot_processes(
+            base_url,
+            credentials,
+            task,
+            processes,
+            episodes=episodes,
+            duration_s=duration_s,
+            seed=seed,
+            command_hz=command_hz,
         )
     finally:
         if auth == "token":
             accounts.revoke_tokens(database_url, usernames)
-    return summarize(reports, time.monotonic() - started)
+    wall_s = time.monotonic() - started
+    return {
+        **summarize(reports, wall_s),
+        "bot_processes": max(1, min(processes, count)),
+        "cpu_cores_bots": round(cpu_s / wall_s, 2),
+    }

@@ -49,14 +49,17 @@ def _status_for(outcome: str | None) -> str:
 
 
 def _summary(storage_dir: Path, file_path: str | None, body: dict[str, Any]) -> dict[str, Any]:
-    """Motion statistics read back from the recorded file (path length, speeds, idle)."""
+    """Motion statistics (path length, speeds, idle) from the shard, else from the file."""
     summary: dict[str, Any] = {
         "success_detected": body.get("success_detected"),
         "subtasks_detected": body.get("subtasks_detected", []),
         "duration_s": body.get("duration_s"),
         "reason": body.get("reason"),
     }
-    if file_path:
+    if isinstance(body.get("motion"), dict):
+        # Computed by the shard from the frames it recorded: no need to read the file back.
+        summary.update(body["motion"])
+    elif file_path:
         from sim_fleet.episode_reader import read_episode
         from sim_fleet.episode_stats import summarize_motion
 

@@ -13,10 +13,11 @@ def hit(client: redis.Redis, key: str, *, limit: int, window_s: int) -> None:
     Raises:
         RateLimited: more than ``limit`` attempts within the current ``window_s`` window.
     """
+    # SET NX EX then INCR rather than EXPIRE NX, which needs Redis 7 (the embedded one is 6.2).
     pipe = client.pipeline()
+    pipe.set(key, 0, ex=window_s, nx=True)
     pipe.incr(key)
-    pipe.expire(key, window_s, nx=True)
-    count, _ = pipe.execute()
+    _, count = pipe.execute()
     if int(count) > limit:
         retry_after = client.ttl(key)
         raise RateLimited(

@@ -15,12 +15,7 @@ def user_channel(user_id: int) -> str:
 
 
 def send_control(client: redis.Redis, robot_id: str, kind: str, **body: Any) -> None:
-    client.xadd(
-        bus.control_stream(robot_id),
-        bus.encode_control(kind, **body),  # type: ignore[arg-type]
-        maxlen=bus.CONTROL_MAXLEN,
-        approximate=True,
-    )
+    bus.send_control(client, robot_id, kind, **body)
 
 
 def notify_user(client: redis.Redis, user_id: int, message: dict[str, Any]) -> None:

@@ -4,6 +4,11 @@ One pub/sub connection per API process carries every robot-state and user-event 
 some connected client watches. Each client has a latest-wins slot for state and a short
 queue for everything else, drained by its own sender task, so one slow browser only ever
 skips its own states and never delays another client.
+
+Both Redis connections are asyncio protocols over RESP2 (`sim_fleet.resp`): the subscriber
+parses every complete reply in each read with hiredis, and commands go out on a ``CLIENT
+REPLY OFF`` connection, all that one pass of the event loop queued in one write. States are
+forwarded as the shard encoded them, never decoded here.
 """
 
 from __future__ import annotations
@@ -11,13 +16,17 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections import defaultdict
-from typing import Any
+import ssl
+import time
+from collections import defaultdict, deque
+from collections.abc import Callable
+from typing import Any, cast
 
-import msgpack
+import hiredis
 import orjson
-import redis.asyncio as aioredis
 from starlette.websockets import WebSocket
+
+from sim_fleet import resp
 
 log = logging.getLogger("dfactory.teleop")
 EVENT_QUEUE_DEPTH = 64
@@ -41,8 +50,12 @@ class Client:
         self.ready.set()
 
     def send(self, message: dict[str, Any]) -> None:
+        self.send_encoded(orjson.dumps(message))
+
+    def send_encoded(self, text: bytes) -> None:
+        """Queue a message that is already JSON; dropped when the queue is full."""
         with contextlib.suppress(asyncio.QueueFull):
-            self.events.put_nowait(orjson.dumps(message))
+            self.events.put_nowait(text)
         self.ready.set()
 
     async def pump(self) -> None:
@@ -57,82 +70,188 @@ class Client:
                 await self.websocket.send_text(state.decode())
 
 
-def state_to_json(payload: bytes) -> bytes:
-    """A shard's msgpack state as the ``state`` message browsers receive."""
-    message = msgpack.unpackb(payload, raw=False)
-    message["type"] = "state"
-    return orjson.dumps(message)
+class _RedisProtocol(asyncio.Protocol):
+    """Feeds every byte Redis sends to a hiredis reader and hands on each complete reply."""
+
+    def __init__(self, on_reply: Callable[[Any], None], on_lost: Callable[[], None]) -> None:
+        self.reader = hiredis.Reader()
+        self.on_reply, self.on_lost = on_reply, on_lost
+        self.transport: asyncio.Transport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        # uvloop's transports implement asyncio.Transport without subclassing it.
+        self.transport = cast(asyncio.Transport, transport)
+
+    def data_received(self, data: bytes) -> None:
+        self.reader.feed(data)
+        while (reply := self.reader.gets()) is not False:
+            self.on_reply(reply)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.transport = None
+        self.on_lost()
 
 
 class Hub:
-    """Owns the process's pub/sub connection.
+    """Owns the process's two Redis connections: the subscriber and the command publisher.
 
-    Only the reader task touches the connection: ``watch``/``unwatch`` queue subscription
-    changes that the reader applies between reads (redis-py's pub/sub is not safe for
-    concurrent use). ``watch`` returns once the subscription is live, so a message published
-    after it returns is never missed.
+    Subscription bookkeeping is synchronous (this module runs on one event loop), so
+    ``watch``/``unwatch`` never race; ``watch`` returns once Redis has confirmed the
+    subscription, so a message published after it returns is never missed. A lost
+    connection is reopened with back-off and every channel resubscribed; latest-wins messages
+    published meanwhile are lost, as they would be to a slow reader.
     """
 
-    def __init__(self, client: aioredis.Redis) -> None:
-        self.client = client
-        self.pubsub = client.pubsub()
+    RECONNECT_MAX_S = 2.0
+
+    def __init__(self, redis_url: str) -> None:
+        self.endpoint = resp.Endpoint.from_url(redis_url)
         self.watchers: dict[str, set[Client]] = defaultdict(set)
-        self._changes: asyncio.Queue[tuple[str, asyncio.Future[None]]] = asyncio.Queue()
         self._subscribed: set[str] = set()
-        self._reader: asyncio.Task[None] | None = None
-        self._outbox: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
-        self._publisher: asyncio.Task[None] | None = None
+        self._confirmations: dict[str, deque[asyncio.Future[None]]] = defaultdict(deque)
+        self._subscriber: _RedisProtocol | None = None
+        self._publisher: _RedisProtocol | None = None
+        self._outbox: list[bytes] = []
+        self._flush_scheduled = False
+        self._closing = False
+        self._reconnects: set[asyncio.Task[None]] = set()
+        self._last_error_log = 0.0
+        self.commands_dropped = 0
 
     async def start(self) -> None:
-        # A channel nobody uses, so the reader has a subscription to wait on from the start.
-        await self.pubsub.subscribe("hub:keepalive")
-        self._reader = asyncio.create_task(self._read())
-        self._publisher = asyncio.create_task(self._publish())
+        self._subscriber = await self._open(self._on_message, lambda: self._lost("subscriber"))
+        self._publisher = await self._open(
+            self._on_publisher_reply, lambda: self._lost("publisher")
+        )
+        assert self._publisher.transport is not None
+        self._publisher.transport.write(resp.command("CLIENT", "REPLY", "OFF"))
 
     async def close(self) -> None:
-        for task in (self._reader, self._publisher):
-            if task is not None:
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
-        await self.pubsub.aclose()
+        self._closing = True
+        for task in list(self._reconnects):
+            task.cancel()
+        for proto in (self._subscriber, self._publisher):
+            if proto is not None and proto.transport is not None:
+                proto.transport.close()
+        self._release_confirmations()
+
+    async def _open(
+        self, on_reply: Callable[[Any], None], on_lost: Callable[[], None]
+    ) -> _RedisProtocol:
+        loop = asyncio.get_running_loop()
+        endpoint = self.endpoint
+        proto = _RedisProtocol(on_reply, on_lost)
+        if endpoint.path is not None:
+            await loop.create_unix_connection(lambda: proto, endpoint.path)
+        else:
+            tls = ssl.create_default_context() if endpoint.tls else None
+            await loop.create_connection(lambda: proto, endpoint.host, endpoint.port, ssl=tls)
+        assert proto.transport is not None
+        for request in endpoint.handshake():
+            proto.transport.write(request)
+        return proto
+
+    # ------------------------------------------------------------------ reconnection
+
+    def _lost(self, which: str) -> None:
+        if self._closing:
+            return
+        log.warning("Redis %s connection lost; reconnecting", which)
+        if which == "subscriber":
+            self._release_confirmations()
+        task = asyncio.get_running_loop().create_task(self._reconnect(which))
+        self._reconnects.add(task)
+        task.add_done_callback(self._reconnects.discard)
+
+    def _release_confirmations(self) -> None:
+        # Nobody waits for a confirmation that will never come; resubscribing follows.
+        for futures in self._confirmations.values():
+            for done in futures:
+                if not done.done():
+                    done.set_result(None)
+        self._confirmations.clear()
+
+    async def _reconnect(self, which: str) -> None:
+        delay = 0.05
+        while not self._closing:
+            try:
+                if which == "subscriber":
+                    self._subscriber = await self._open(
+                        self._on_message, lambda: self._lost("subscriber")
+                    )
+                    if self._subscribed:
+                        self._write_subscriber(resp.command("SUBSCRIBE", *self._subscribed))
+                else:
+                    self._publisher = await self._open(
+                        self._on_publisher_reply, lambda: self._lost("publisher")
+                    )
+                    assert self._publisher.transport is not None
+                    self._publisher.transport.write(resp.command("CLIENT", "REPLY", "OFF"))
+                return
+            except OSError:
+                await asyncio.sleep(delay)
+                delay = min(self.RECONNECT_MAX_S, delay * 2)
+
+    # ------------------------------------------------------------------ publishing
 
     def publish_soon(self, channel: str, payload: bytes) -> None:
-        """Queue a publish; one task sends everything queued as a single pipeline.
+        """Queue a publish; everything queued in one pass of the event loop is one write.
 
         Commands are latest-wins and the shard checks ownership, so no socket waits for
-        Redis' reply: a tutor's next message is read while the last one is in flight.
+        Redis: a tutor's next message is read while the last one is in flight.
         """
-        self._outbox.put_nowait((channel, payload))
+        self._outbox.append(resp.publish(channel.encode(), payload))
+        if not self._flush_scheduled:
+            self._flush_scheduled = True
+            asyncio.get_running_loop().call_soon(self._flush)
 
-    async def _publish(self) -> None:
-        while True:
-            batch = [await self._outbox.get()]
-            while not self._outbox.empty():
-                batch.append(self._outbox.get_nowait())
-            try:
-                pipe = self.client.pipeline(transaction=False)
-                for channel, payload in batch:
-                    pipe.publish(channel, payload)
-                await pipe.execute()
-            except asyncio.CancelledError:
-                raise
-            except Exception:
-                log.exception("publishing %d commands failed", len(batch))
+    def _flush(self) -> None:
+        self._flush_scheduled = False
+        batch, self._outbox = self._outbox, []
+        publisher = self._publisher
+        if publisher is None or publisher.transport is None:
+            self.commands_dropped += len(batch)
+            return
+        publisher.transport.write(b"".join(batch))
+
+    def _on_publisher_reply(self, reply: Any) -> None:
+        # Only the handshake is answered; an error means every publish is being refused.
+        if isinstance(reply, hiredis.ReplyError):
+            now = time.monotonic()
+            if now - self._last_error_log > 1.0:
+                self._last_error_log = now
+                log.error("Redis refused the command publisher: %s", reply)
+
+    # ------------------------------------------------------------------ subscriptions
+
+    def _write_subscriber(self, request: bytes) -> bool:
+        subscriber = self._subscriber
+        if subscriber is None or subscriber.transport is None:
+            return False
+        subscriber.transport.write(request)
+        return True
+
+    def _subscribe(self, channel: str) -> asyncio.Future[None] | None:
+        """Subscribe if nobody did yet; the future resolves on Redis' confirmation."""
+        if channel in self._subscribed:
+            return None
+        self._subscribed.add(channel)
+        if not self._write_subscriber(resp.command("SUBSCRIBE", channel)):
+            return None  # reconnecting: the reconnect subscribes every channel
+        done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._confirmations[channel].append(done)
+        return done
 
     async def watch(self, channel: str, client: Client) -> None:
         self.watchers[channel].add(client)
-        if channel not in self._subscribed:
-            done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-            self._changes.put_nowait((channel, done))
+        done = self._subscribe(channel)
+        if done is not None:
             await done
 
     def watch_soon(self, channel: str, client: Client) -> None:
-        """``watch`` without waiting (for callers running inside the reader task)."""
+        """``watch`` without waiting for the confirmation."""
         self.watchers[channel].add(client)
-        if channel not in self._subscribed:
-            done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-            self._changes.put_nowait((channel, done))
+        self._subscribe(channel)
 
     async def unwatch(self, channel: str, client: Client) -> None:
         watchers = self.watchers.get(channel)
@@ -141,47 +260,42 @@ class Hub:
         watchers.discard(client)
         if not watchers:
             del self.watchers[channel]
-            done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-            self._changes.put_nowait((channel, done))
-
-    async def _apply_changes(self) -> None:
-        while not self._changes.empty():
-            channel, done = self._changes.get_nowait()
-            wanted = bool(self.watchers.get(channel))
-            if wanted and channel not in self._subscribed:
-                await self.pubsub.subscribe(channel)
-                self._subscribed.add(channel)
-            elif not wanted and channel in self._subscribed:
-                await self.pubsub.unsubscribe(channel)
+            if channel in self._subscribed:
                 self._subscribed.discard(channel)
-            if not done.done():
-                done.set_result(None)
+                self._write_subscriber(resp.command("UNSUBSCRIBE", channel))
 
-    async def _read(self) -> None:
-        while True:
-            try:
-                await self._apply_changes()
-                message = await self.pubsub.get_message(timeout=0.02)
-            except asyncio.CancelledError:
-                raise
-            except Exception:
-                log.exception("pub/sub read failed")
-                await asyncio.sleep(0.5)
-                continue
-            if message is None or message["type"] != "message":
-                continue
-            channel = message["channel"].decode()
-            watchers = self.watchers.get(channel)
-            if not watchers:
-                continue
-            if channel.endswith(":state"):
-                text = state_to_json(message["data"])
-                for client in watchers:
-                    client.offer_state(text)
-            else:
-                event = orjson.loads(message["data"])
-                for client in list(watchers):
-                    client.send(event)
-                    on_event = getattr(client, "on_event", None)
-                    if on_event is not None:
-                        on_event(event)
+    def _on_message(self, reply: Any) -> None:
+        if not isinstance(reply, list) or len(reply) != 3:
+            if isinstance(reply, hiredis.ReplyError):
+                log.error("Redis refused the subscriber: %s", reply)
+            return
+        kind, raw_channel, data = reply
+        channel = raw_channel.decode()
+        if kind == b"subscribe":
+            futures = self._confirmations.get(channel)
+            if futures:
+                done = futures.popleft()
+                if not done.done():
+                    done.set_result(None)
+                if not futures:
+                    del self._confirmations[channel]
+            return
+        if kind != b"message":
+            return
+        watchers = self.watchers.get(channel)
+        if not watchers:
+            return
+        if channel.endswith(":state"):
+            for client in watchers:
+                client.offer_state(data)
+            return
+        try:
+            event = orjson.loads(data)
+        except orjson.JSONDecodeError:
+            log.warning("dropped a malformed event on %s", channel)
+            return
+        for client in list(watchers):
+            client.send_encoded(data)
+            on_event = getattr(client, "on_event", None)
+            if on_event is not None:
+                on_event(event)

@@ -89,7 +89,7 @@ def _publish(client: redis.Redis, robots: int, stop: threading.Event) -> None:
                 "seq": k,
                 "t_s": k * period,
             }
-            pipe.publish(bus.state_channel(rid), bus.pack(body))
+            pipe.publish(bus.state_channel(rid), bus.encode_state(body))
         pipe.execute()
         k += 1
         next_t += period

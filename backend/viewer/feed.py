@@ -16,7 +16,6 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
-import msgpack
 import redis
 
 from sim_fleet import bus
@@ -109,7 +108,7 @@ class StateFeed:
                     payload = pending.pop(robot_id)
                     last_sent[robot_id] = now
                     try:
-                        self.on_state(robot_id, msgpack.unpackb(payload, raw=False))
+                        self.on_state(robot_id, bus.decode_state(payload))
                     except Exception:  # one bad state must not stop every view
                         log.exception("rendering a state of %s failed", robot_id)
         finally:

@@ -34,7 +34,7 @@ def shard(redis_client: redis.Redis, tmp_path: Path) -> Iterator[Shard]:
 
 
 def _control(client: redis.Redis, rid: str, kind: str, **body: Any) -> None:
-    client.xadd(bus.control_stream(rid), bus.encode_control(kind, **body))  # type: ignore[arg-type]
+    bus.send_control(client, rid, kind, **body)
 
 
 def _episode_file(client: redis.Redis, shard: Shard, tmp_path: Path, rid: str) -> Path:

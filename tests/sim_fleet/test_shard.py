@@ -30,7 +30,7 @@ def shard(redis_client: redis.Redis, tmp_path: Path) -> Iterator[Shard]:
 
 
 def _control(client: redis.Redis, rid: str, kind: str, **body: Any) -> None:
-    client.xadd(bus.control_stream(rid), bus.encode_control(kind, **body))  # type: ignore[arg-type]
+    bus.send_control(client, rid, kind, **body)
 
 
 def _events(client: redis.Redis) -> list[tuple[str, dict[str, Any]]]:
@@ -154,7 +154,7 @@ def test_state_is_published_with_the_last_applied_seq(
         # None also stands for the (ignored) subscribe confirmation: keep reading.
         message = pubsub.get_message(timeout=0.05)
         if message is not None:
-            states.append(bus.unpack(message["data"]))
+            states.append(bus.decode_state(message["data"]))
     pubsub.close()
     assert states and states[-1]["seq"] == 41 and states[-1]["t_client"] == 1234.5
     assert states[-1]["state"] == "teleop" and len(states[-1]["ee_pos"]) == 6
