@@ -34,6 +34,7 @@ from backend.teleop.router import ws_router as teleop_ws_router
 from backend.viewer.router import client_router as viewer_client_router
 from backend.viewer.router import router as viewer_router
 from backend.webui.router import router as pages_router
+from sim_fleet import bus
 
 WEBUI_DIR = Path(__file__).resolve().parent.parent / "webui"
 # Every API router, in one place so the role-matrix test walks exactly what is served.
@@ -85,6 +86,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await app.state.hub.start()
         app.state.matcher = Matcher(app.state.redis, app.state.session_factory, settings)
         app.state.matcher.start()
+        await app.state.hub.handle(bus.ROBOT_FREE_CHANNEL, lambda _: app.state.matcher.wake.set())
         app.state.events = EventConsumer(
             app.state.redis,
             app.state.session_factory,

@@ -65,6 +65,14 @@ def bench_teleop(
         int | None,
         typer.Option(help="processes running the bots (default: one per core, at most 4)", min=1),
     ] = None,
+    shards: Annotated[
+        int | None,
+        typer.Option(help="fleet shards of the private stack (default 1)", min=1),
+    ] = None,
+    bot_nice: Annotated[
+        int,
+        typer.Option(help="CPU niceness of the bot processes (0 to 19)", min=0, max=19),
+    ] = 0,
     json_output: Annotated[
         bool, typer.Option("--json", help="print JSON (the only format)")
     ] = True,
@@ -73,7 +81,14 @@ def bench_teleop(
     from backend.bots.bench import run_teleop_benchmark
 
     result = run_teleop_benchmark(
-        sessions, seconds, task=task, url=url, seed=seed, bot_processes=bot_processes
+        sessions,
+        seconds,
+        task=task,
+        url=url,
+        seed=seed,
+        bot_processes=bot_processes,
+        bot_nice=bot_nice,
+        shards=shards,
     )
     typer.echo(json.dumps(result))
 

@@ -55,7 +55,15 @@ def api(
         check_database(settings)
     except PreflightError as exc:
         _fail(exc)
-    uvicorn.run(create_app(settings), host=bind_host, port=bind_port, log_level="warning")
+    uvicorn.run(
+        create_app(settings),
+        host=bind_host,
+        port=bind_port,
+        log_level="warning",
+        # A tutor gets 30+ small states a second; deflating each costs the API more CPU than
+        # the bytes it saves (docs/protocol.md).
+        ws_per_message_deflate=False,
+    )
 
 
 @app.command()

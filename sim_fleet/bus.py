@@ -9,6 +9,7 @@
 | ``robot:{id}:control``| stream               | reliable control-plane requests              |
 | ``robot:{id}:ctl``    | pub/sub, empty       | "a control request is waiting" (a hint)      |
 | ``fleet:events``      | stream, group ``api``| episode_started/finished, fault, needs_help  |
+| ``fleet:robot-free``  | pub/sub, robot id    | a robot became idle with no session (a hint) |
 
 Latest-wins traffic is pub/sub (a late message is worthless); anything whose loss would
 lose data goes through a stream and is acknowledged after its effect is committed.
@@ -31,6 +32,8 @@ import msgpack
 import orjson
 
 ROBOTS_KEY = "fleet:robots"
+# Wakes the queue's matcher; it also runs periodically, so a lost hint only delays a match.
+ROBOT_FREE_CHANNEL = "fleet:robot-free"
 SHARDS_KEY = "fleet:shards"
 EVENTS_STREAM = "fleet:events"
 EVENTS_GROUP = "api"

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 import redis
 
 from sim_fleet import bus
@@ -112,6 +113,7 @@ class Shard:
         episodes_dir: where episode files are written.
         control_hz: control rate in [Hz].
         speed: sim seconds per wall second (> 1 runs faster than real time).
+        render_budget_ms: wall time per tick for camera rendering in [ms].
     """
 
     def __init__(
@@ -165,6 +167,12 @@ class Shard:
             *self._control_ids.values(),
         )
         self.stop_requested = False
+        # Since the last heartbeat: how late ticks started and how long into a tick the
+        # states went out, in [ms] (the shard's share of a tutor's latency).
+        self._late_ms: list[float] = []
+        self._publish_after_ms: list[float] = []
+        self._command_age_ms: list[float] = []  # API publish → applied in a tick
+        self._ticks_at_heartbeat = 0
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -193,6 +201,8 @@ class Shard:
         if self.slots:
             self._commands.connect()
         self._heartbeat(force=True)
+        if self.slots:
+            self.client.publish(bus.ROBOT_FREE_CHANNEL, self.slots[0].robot_id)
 
     def close(self) -> None:
         for slot in self.slots:
@@ -206,12 +216,14 @@ class Shard:
         self._control_conn.disconnect()
         if self.slots:
             self.client.hdel(bus.ROBOTS_KEY, *self.by_id)
+        self.client.hdel(bus.SHARDS_KEY, str(self.shard))
 
     def run(self, max_ticks: int | None = None) -> None:
         """Tick until stopped, paced to wall time."""
         next_t = time.perf_counter()
         while not self.stop_requested and (max_ticks is None or self.tick < max_ticks):
             started = time.perf_counter()
+            self._late_ms.append((started - next_t) * 1000.0)
             self.step_once()
             self.tick_ms.append((time.perf_counter() - started) * 1000.0)
             if len(self.tick_ms) > 10_000:
@@ -255,6 +267,7 @@ class Shard:
         phases["publish"] += t3 - t2
         phases["control"] += t4 - t3
         phases["recording"] += t5 - t4
+        self._publish_after_ms.append((t3 - t0) * 1000.0)
         self.tick += 1
 
     # ------------------------------------------------------------------ inputs
@@ -298,6 +311,9 @@ class Shard:
         slot.last_seq = seq
         slot.last_client_t = float(payload.get("t_client", 0.0))
         slot.fresh_command = True
+        t_api = payload.get("t_api")
+        if isinstance(t_api, float):
+            self._command_age_ms.append((arrived_s - t_api) * 1000.0)
         if slot.recorder is not None:
             slot.recorder.write_command(
                 self.world.time_s(slot.index),
@@ -437,6 +453,8 @@ class Shard:
             slot.mode = "policy"
         # The registry shows the change now, not at the next heartbeat.
         self.client.hset(bus.ROBOTS_KEY, slot.robot_id, self._registry_entry(slot))
+        if slot.state == "idle" and slot.session is None:
+            self.client.publish(bus.ROBOT_FREE_CHANNEL, slot.robot_id)
 
     @staticmethod
     def _new_seed() -> int:
@@ -582,6 +600,7 @@ class Shard:
     def _publish(self, frames: list[RobotFrame]) -> None:
         batch: list[bytes] = []
         publish_idle = self.tick % IDLE_PUBLISH_EVERY == 0
+        t_server_ms = time.time() * 1e3
         for slot in self.slots:
             if slot.driven():
                 slot.state_credit += self._state_credit_per_tick
@@ -591,12 +610,16 @@ class Shard:
                 slot.fresh_command = False
             elif not publish_idle:
                 continue
-            batch.append(resp_publish(slot.channel, bus.encode_state(self._state(slot, frames))))
+            state = self._state(slot, frames, t_server_ms)
+            batch.append(resp_publish(slot.channel, bus.encode_state(state)))
         if batch:
             self._state_publisher.send_packed_command([b"".join(batch)], check_health=False)
 
-    def _state(self, slot: RobotSlot, frames: list[RobotFrame]) -> dict[str, Any]:
-        """The ``state`` message of one robot (docs/protocol.md)."""
+    def _state(
+        self, slot: RobotSlot, frames: list[RobotFrame], t_server_ms: float
+    ) -> dict[str, Any]:
+        """The ``state`` message of one robot (docs/protocol.md); t_server_ms is the wall
+        clock in [ms] when the tick publishes."""
         frame = frames[slot.index]
         progress = slot.progress
         f32 = np.float32
@@ -609,6 +632,7 @@ class Shard:
             "t_s": frame.t_s,
             "seq": slot.last_seq,
             "t_client": slot.last_client_t,
+            "t_server": t_server_ms,
             "ee_pos": frame.ee_pos.astype(f32).ravel(),
             "ee_quat": frame.ee_quat.astype(f32).ravel(),
             "target_pos": frame.target_pos.astype(f32).ravel(),
@@ -633,6 +657,38 @@ class Shard:
         mapping = {slot.robot_id: self._registry_entry(slot) for slot in self.slots}
         if mapping:
             self.client.hset(bus.ROBOTS_KEY, mapping=mapping)  # type: ignore[arg-type]
+        self.client.hset(bus.SHARDS_KEY, str(self.shard), orjson.dumps(self.status()))
+
+    def status(self) -> dict[str, Any]:
+        """The shard's registry entry: its robots and its timing since the last heartbeat.
+
+        ``tick_*_ms`` is the time a tick takes, ``late_*_ms`` how late it started against
+        its schedule, ``publish_after_*_ms`` how far into the tick states were published,
+        ``command_age_*_ms`` how long applied commands took from the API to their tick.
+        """
+        ticks = self.tick_ms[-(self.tick - self._ticks_at_heartbeat) :] if self.tick else []
+        self._ticks_at_heartbeat = self.tick
+        window = {
+            "tick": ticks,
+            "late": self._late_ms,
+            "publish_after": self._publish_after_ms,
+            "command_age": self._command_age_ms,
+        }
+        status: dict[str, Any] = {
+            "shard": self.shard,
+            "pid": os.getpid(),
+            "robots": len(self.slots),
+            "driven": sum(1 for slot in self.slots if slot.driven()),
+            "heartbeat_at": time.time(),
+            "ticks": self.tick,
+        }
+        for name, values in window.items():
+            if values:
+                p50, p99 = np.percentile(values, [50, 99])
+                status[f"{name}_p50_ms"] = round(float(p50), 2)
+                status[f"{name}_p99_ms"] = round(float(p99), 2)
+        self._late_ms, self._publish_after_ms, self._command_age_ms = [], [], []
+        return status
 
     def _registry_entry(self, slot: RobotSlot) -> bytes:
         return bus.encode_registry_entry(

@@ -2,8 +2,9 @@
 
 Unless given the URL of a running stack, the benchmark starts its own on free ports in a
 temporary directory: a private Redis, a migrated and seeded SQLite database, the API
-(``dfactory api``) and one fleet shard with N robots (``dfactory fleet``), each process in its
-own process group so that all of them are stopped at the end. Once ``/api/health`` shows the
+(``dfactory api``) and N robots in one or more fleet shards (``dfactory fleet``, ``--shards``;
+one by default), each process in its own process group so that all of them are stopped at
+the end. Once ``/api/health`` shows the
 robots online, N bots (one asyncio process per core, see `default_bot_processes`) queue,
 get a robot each and drive episodes for the given wall time at 30 commands per second each.
 
@@ -22,12 +23,14 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 
 from backend.bots import accounts, runner
 
@@ -51,14 +54,19 @@ def machine_busy_s() -> float:
 
 @dataclass
 class PrivateStack:
-    """Redis, the API and one fleet shard, started for one benchmark run."""
+    """Redis, the API and the fleet shards, started for one benchmark run.
+
+    The robots are split evenly over the shards (the first ones get one more).
+    """
 
     root: Path
     robots: int
+    shards: int = 1
     secret_key: str = field(default_factory=lambda: secrets.token_urlsafe(32))
     processes: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
     url: str = ""
     database_url: str = ""
+    redis_url: str = ""
 
     def start(self) -> None:
         from backend import migrate
@@ -69,6 +77,7 @@ class PrivateStack:
         redis_port, api_port = free_port(), free_port()
         self.processes["redis"] = start_redis_server(redis_port, self.root / "redis")
         self.database_url = f"sqlite:///{self.root / 'dfactory.db'}"
+        self.redis_url = f"redis://127.0.0.1:{redis_port}/0"
         migrate.upgrade(self.database_url)
         engine = make_engine(self.database_url)
         for db in session_scope(make_session_factory(engine)):
@@ -77,16 +86,17 @@ class PrivateStack:
         env = {
             **os.environ,
             "DFACTORY_DATABASE_URL": self.database_url,
-            "DFACTORY_REDIS_URL": f"redis://127.0.0.1:{redis_port}/0",
+            "DFACTORY_REDIS_URL": self.redis_url,
             "DFACTORY_STORAGE_DIR": str(self.root / "storage"),
             "DFACTORY_SECRET_KEY": self.secret_key,
             "DFACTORY_ENVIRONMENT": "development",
         }
         cli = [sys.executable, "-m", "backend.cli"]
-        for name, args in (
-            ("api", ["api", "--port", str(api_port)]),
-            ("fleet", ["fleet", "--robots", str(self.robots)]),
-        ):
+        children = [("api", ["api", "--port", str(api_port)])]
+        for shard, robots in enumerate(split_robots(self.robots, self.shards)):
+            args = ["fleet", "--robots", str(robots), "--shard", str(shard)]
+            children.append((f"fleet{shard}", args))
+        for name, args in children:
             log = open(self.root / f"{name}.log", "wb")  # noqa: SIM115 - the child owns it
             self.processes[name] = subprocess.Popen(
                 [*cli, *args], env=env, stdout=log, stderr=log, start_new_session=True
@@ -119,7 +129,8 @@ class PrivateStack:
 
     def stop(self) -> None:
         """SIGTERM every process group (fleet and API first, Redis last), then SIGKILL."""
-        for name in ("fleet", "api", "redis"):
+        fleets = [name for name in self.processes if name.startswith("fleet")]
+        for name in (*fleets, "api", "redis"):
             proc = self.processes.get(name)
             if proc is None:
                 continue
@@ -138,6 +149,69 @@ class PrivateStack:
             proc.wait()
 
 
+class ShardTimingSampler:
+    """Reads the shard's timing from ``fleet:shards`` once a second while the bots drive.
+
+    The shard reports percentiles over each heartbeat period; the summary is the median of
+    every period's value, so the run's start and wind-down do not dominate it.
+    """
+
+    def __init__(self, redis_url: str) -> None:
+        import redis
+
+        self.client = redis.Redis.from_url(redis_url)
+        self.samples: list[dict[str, Any]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="shard-timing", daemon=True)
+
+    def __enter__(self) -> ShardTimingSampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.client.close()
+
+    def _run(self) -> None:
+        import orjson
+        import redis
+
+        from sim_fleet import bus
+
+        last_heartbeat: dict[Any, float] = {}
+        while not self._stop.wait(1.0):
+            with contextlib.suppress(redis.RedisError, ValueError):
+                for shard, raw in self.client.hgetall(bus.SHARDS_KEY).items():  # type: ignore[union-attr]
+                    status = orjson.loads(raw)
+                    if status.get("heartbeat_at") != last_heartbeat.get(shard) and status["driven"]:
+                        last_heartbeat[shard] = status["heartbeat_at"]
+                        self.samples.append(status)
+
+    def summary(self) -> dict[str, Any]:
+        """``fleet_<name>`` = the median over the sampled periods of every shard, for every
+        ``*_ms`` field."""
+        names = sorted({k for sample in self.samples for k in sample if k.endswith("_ms")})
+        return {
+            f"fleet_{name}": round(
+                float(np.median([s[name] for s in self.samples if name in s])), 2
+            )
+            for name in names
+        }
+
+
+def split_robots(robots: int, shards: int) -> list[int]:
+    """Robots per shard: `robots` split as evenly as possible over `shards` (at most one
+    shard per robot)."""
+    shards = max(1, min(shards, robots))
+    return [robots // shards + (1 if k < robots % shards else 0) for k in range(shards)]
+
+
+def default_shards(robots: int) -> int:
+    """One shard: on a 2-core machine a second shard process costs more CPU than it saves."""
+    return 1
+
+
 def default_bot_processes(sessions: int) -> int:
     return max(1, min(os.cpu_count() or 1, 4, -(-sessions // 25)))
 
@@ -151,6 +225,8 @@ def run_teleop_benchmark(
     seed: int = 0,
     command_hz: float = 30.0,
     bot_processes: int | None = None,
+    bot_nice: int = 0,
+    shards: int | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and return its result object.
 
@@ -164,6 +240,8 @@ def run_teleop_benchmark(
         command_hz: commands per second per bot.
         bot_processes: worker processes for the bots; None: one per core, at most 4, and
             no more than one per 25 bots.
+        bot_nice: CPU niceness of the bot processes (see `runner.run_bot_processes`).
+        shards: fleet shards of the private stack; None: `default_shards`.
     """
     if bot_processes is None:
         bot_processes = default_bot_processes(sessions)
@@ -183,10 +261,12 @@ def run_teleop_benchmark(
             auth="token",
             command_hz=command_hz,
             processes=bot_processes,
+            nice=bot_nice,
         )
         return {"stack": url, "seconds": seconds, "task": task, **result}
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-teleop-") as tmp:
-        stack = PrivateStack(Path(tmp), robots=sessions)
+        shards = default_shards(sessions) if shards is None else shards
+        stack = PrivateStack(Path(tmp), robots=sessions, shards=shards)
         try:
             stack.start()
             stack.wait_until_ready()
@@ -195,34 +275,46 @@ def run_teleop_benchmark(
             cpu_before = {name: cpu_seconds(p.pid) for name, p in stack.processes.items()}
             machine_before = machine_busy_s()
             wall_before = time.monotonic()
-            result = runner.run_bot_tutors(
-                stack.database_url,
-                stack.secret_key,
-                stack.url,
-                count=sessions,
-                task=task,
-                episodes=None,
-                duration_s=seconds,
-                seed=seed,
-                auth="token",
-                command_hz=command_hz,
-                processes=bot_processes,
-            )
+            with ShardTimingSampler(stack.redis_url) as sampler:
+                result = runner.run_bot_tutors(
+                    stack.database_url,
+                    stack.secret_key,
+                    stack.url,
+                    count=sessions,
+                    task=task,
+                    episodes=None,
+                    duration_s=seconds,
+                    seed=seed,
+                    auth="token",
+                    command_hz=command_hz,
+                    processes=bot_processes,
+                    nice=bot_nice,
+                )
             wall = time.monotonic() - wall_before
-            cpu = {
-                f"cpu_cores_{name}": round((cpu_seconds(p.pid) - cpu_before[name]) / wall, 2)
+            used = {
+                name: (cpu_seconds(p.pid) - cpu_before[name]) / wall
                 for name, p in stack.processes.items()
+            }
+            cpu = {
+                "cpu_cores_redis": round(used["redis"], 2),
+                "cpu_cores_api": round(used["api"], 2),
+                "cpu_cores_fleet": round(
+                    sum(v for k, v in used.items() if k.startswith("fleet")), 2
+                ),
             }
             # Everything the machine did meanwhile: other processes and the kernel's loopback
             # network work compete for the same cores.
             cpu["cpu_cores_machine"] = round((machine_busy_s() - machine_before) / wall, 2)
+            cpu.update(sampler.summary())
         finally:
             stack.stop()
     return {
         "stack": "private",
         "robots": sessions,
+        "shards": len(split_robots(sessions, shards)),
         "seconds": seconds,
         "task": task,
+        "bot_nice": bot_nice,
         "cpu_count": os.cpu_count(),
         **result,
         **cpu,

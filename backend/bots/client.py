@@ -24,6 +24,7 @@ import numpy as np
 import orjson
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
+from websockets.protocol import State
 
 from backend.bots.messages import command_message, frame_from_state
 from backend.bots.pilot import Pilot
@@ -66,6 +67,8 @@ class BotReport:
     Attributes:
         username: the bot's account.
         latencies_ms: command → reflecting state latencies in [ms].
+        to_server_ms: per latency sample, the part until the shard published the state
+            (its ``t_server``): client → API → shard → the tick that applied it → publish.
         commands_sent: command messages sent.
         finished: (episode id, outcome) of every episode the bot finished.
         registered: ids of finished episodes that ``GET /api/episodes`` lists as ended.
@@ -80,6 +83,7 @@ class BotReport:
 
     username: str
     latencies_ms: list[float] = field(default_factory=list)
+    to_server_ms: list[float] = field(default_factory=list)
     commands_sent: int = 0
     finished: list[tuple[str, str]] = field(default_factory=list)
     registered: set[str] = field(default_factory=set)
@@ -241,7 +245,23 @@ class BotClient:
 
     async def _send(self, message: dict[str, Any]) -> None:
         assert self._ws is not None
-        await self._ws.send(orjson.dumps(message).decode())
+        await self._ws.send(orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY).decode())
+
+    def _send_command(self, message: dict[str, Any]) -> None:
+        """Write a command frame now, without `send`'s flow-control wait.
+
+        30 small frames a second never fill the socket's buffer, and skipping the wait keeps
+        a hundred bots in one process from queueing behind each other's sends.
+
+        Raises:
+            ConnectionClosed: the connection is no longer open.
+        """
+        ws = self._ws
+        assert ws is not None
+        if ws.protocol.state is not State.OPEN:
+            raise ws.protocol.close_exc
+        ws.protocol.send_text(orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY))
+        ws.send_data()
 
     async def _receive(self, ws: ClientConnection) -> None:
         async for raw in ws:
@@ -264,7 +284,11 @@ class BotClient:
         seq = int(message.get("seq", -1))
         if seq > self._measured_seq:
             self._measured_seq = seq
-            self.report.latencies_ms.append(time.time() * 1000.0 - float(message["t_client"]))
+            t_client = float(message["t_client"])
+            self.report.latencies_ms.append(time.time() * 1000.0 - t_client)
+            t_server = message.get("t_server")
+            if t_server is not None:
+                self.report.to_server_ms.append(float(t_server) - t_client)
         self._state = message
 
     # ------------------------------------------------------------------ episodes
@@ -329,7 +353,7 @@ class BotClient:
                 last_state_at = now
                 action = pilot.step(frame_from_state(state))
                 self._seq += 1
-                await self._send(command_message(action.command, self._seq, time.time() * 1e3))
+                self._send_command(command_message(action.command, self._seq, time.time() * 1e3))
                 self.report.commands_sent += 1
                 if action.subtask is not None:
                     await self._send({"type": "subtask", "name": action.subtask})

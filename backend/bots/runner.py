@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import multiprocessing
+import os
 import time
 from collections import Counter
 from collections.abc import Sequence
@@ -91,6 +92,7 @@ def summarize(reports: Sequence[BotReport], wall_s: float) -> dict[str, Any]:
     from a bot's ``finish`` to the server's notification that the episode is registered.
     """
     latencies = np.asarray([ms for r in reports for ms in r.latencies_ms], dtype=float)
+    to_server = np.asarray([ms for r in reports for ms in r.to_server_ms], dtype=float)
     finished = sum(len(r.finished) for r in reports)
     registered = sum(len(r.registered) for r in reports)
     outcomes = Counter(outcome for r in reports for _, outcome in r.finished)
@@ -106,6 +108,16 @@ def summarize(reports: Sequence[BotReport], wall_s: float) -> dict[str, Any]:
         "latency_p99_ms": _percentile(latencies, 99),
         "latency_max_ms": round(float(latencies.max()), 2) if latencies.size else None,
         "latency_samples": int(latencies.size),
+        # The same latency split where the shard published the state: client → published,
+        # and the rest (Redis → API → client).
+        "to_server_p50_ms": _percentile(to_server, 50),
+        "to_server_p99_ms": _percentile(to_server, 99),
+        "from_server_p50_ms": _percentile(latencies[: to_server.size] - to_server, 50)
+        if to_server.size == latencies.size
+        else None,
+        "from_server_p99_ms": _percentile(latencies[: to_server.size] - to_server, 99)
+        if to_server.size == latencies.size
+        else None,
         "commands_sent": commands,
         "commands_per_s": round(command_rate, 1),
         "episodes_finished": finished,
@@ -139,6 +151,9 @@ def _run_share(
     options: dict[str, Any],
 ) -> tuple[list[BotReport], float]:
     """One worker process's bots; returns their reports and the process' CPU time in [s]."""
+    nice = int(options.pop("nice", 0))
+    if nice:
+        os.nice(nice)
     cpu_before = time.process_time()
     reports = _event_loop_runner()(
         run_bots(base_url, credentials, task, indices=indices, **options)
@@ -151,14 +166,18 @@ def run_bot_processes(
     credentials: Sequence[Credentials],
     task: str,
     processes: int,
+    nice: int = 0,
     **options: Any,
 ) -> tuple[list[BotReport], float]:
     """Run the bots round robin over `processes` worker processes (1: in this process).
 
-    Returns every bot's report, in bot order, and the CPU time in [s] the bots used.
+    `nice` lowers the worker processes' CPU priority, so that bots sharing a machine with
+    the stack only take what it leaves, as on machines of their own. Returns every bot's
+    report, in bot order, and the CPU time in [s] the bots used.
     """
     if processes <= 1 or len(credentials) <= 1:
         return _run_share(base_url, credentials, range(len(credentials)), task, options)
+    options = {**options, "nice": nice}
     shares = [list(range(p, len(credentials), processes)) for p in range(processes)]
     shares = [share for share in shares if share]
     # Spawned, not forked: the parent may hold threads and connections of its own.
@@ -188,12 +207,14 @@ def run_bot_tutors(
     auth: AuthMode = "password",
     command_hz: float = 30.0,
     processes: int = 1,
+    nice: int = 0,
 ) -> dict[str, Any]:
     """Ensure `count` bot accounts exist, run them against the API at base_url, summarize.
 
     With ``auth="token"`` each bot gets an API token for this run, revoked at the end;
     with ``"password"`` bots log in over HTTP with their derived password. `processes`
-    worker processes share the bots; the summary's ``cpu_cores_bots`` is their CPU.
+    worker processes share the bots, at `nice` (with more than one process); the summary's
+    ``cpu_cores_bots`` is their CPU.
     """
     usernames = accounts.ensure_bot_users(database_url, secret_key, count)
     if auth == "token":
@@ -207,6 +228,7 @@ def run_bot_tutors(
             credentials,
             task,
             processes,
+            nice=nice,
             episodes=episodes,
             duration_s=duration_s,
             seed=seed,

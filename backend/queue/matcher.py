@@ -1,8 +1,11 @@
 """The matcher: a background thread in each API replica that assigns tutors to robots.
 
 Only one replica matches at a time (a short Redis lock), so two tutors never get one robot.
-It runs every 50 ms and immediately when woken (a tutor joined, a robot was released), so an
-assignment reaches the tutor well within 100 ms of a robot becoming free.
+It runs when woken: a tutor joined or left, an admin changed a robot, or a shard announced a
+robot free (``fleet:robot-free``, relayed by the API's hub), so an assignment reaches the
+tutor within milliseconds of a robot becoming free. It also runs every ``PERIOD_S`` for
+what no message announces (a disconnected tutor's grace running out, a lost hint), instead
+of polling the registry 20 times a second under the event loop's GIL.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from sim_fleet import bus
 
 log = logging.getLogger("dfactory.queue")
 LOCK_KEY = "queue:matcher-lock"
-PERIOD_S = 0.05
+PERIOD_S = 0.5
 
 
 def release(client: redis.Redis, session: TeleopSession, reason: str) -> None:

@@ -107,12 +107,12 @@ class Hub:
     def __init__(self, redis_url: str) -> None:
         self.endpoint = resp.Endpoint.from_url(redis_url)
         self.watchers: dict[str, set[Client]] = defaultdict(set)
+        # Channels handled in the process, not relayed to sockets: channel → callback(data).
+        self.handlers: dict[str, Callable[[bytes], None]] = {}
         self._subscribed: set[str] = set()
         self._confirmations: dict[str, deque[asyncio.Future[None]]] = defaultdict(deque)
         self._subscriber: _RedisProtocol | None = None
         self._publisher: _RedisProtocol | None = None
-        self._outbox: list[bytes] = []
-        self._flush_scheduled = False
         self._closing = False
         self._reconnects: set[asyncio.Task[None]] = set()
         self._last_error_log = 0.0
@@ -195,24 +195,18 @@ class Hub:
     # ------------------------------------------------------------------ publishing
 
     def publish_soon(self, channel: str, payload: bytes) -> None:
-        """Queue a publish; everything queued in one pass of the event loop is one write.
+        """Publish without waiting: the bytes are handed to the socket now, no reply comes.
 
         Commands are latest-wins and the shard checks ownership, so no socket waits for
-        Redis: a tutor's next message is read while the last one is in flight.
+        Redis: a tutor's next message is read while the last one is in flight. Writing at
+        once rather than batching to the end of the loop's pass saves a pass of latency
+        under load for one small write per command.
         """
-        self._outbox.append(resp.publish(channel.encode(), payload))
-        if not self._flush_scheduled:
-            self._flush_scheduled = True
-            asyncio.get_running_loop().call_soon(self._flush)
-
-    def _flush(self) -> None:
-        self._flush_scheduled = False
-        batch, self._outbox = self._outbox, []
         publisher = self._publisher
         if publisher is None or publisher.transport is None:
-            self.commands_dropped += len(batch)
+            self.commands_dropped += 1
             return
-        publisher.transport.write(b"".join(batch))
+        publisher.transport.write(resp.publish(channel.encode(), payload))
 
     def _on_publisher_reply(self, reply: Any) -> None:
         # Only the handshake is answered; an error means every publish is being refused.
@@ -253,6 +247,13 @@ class Hub:
         self.watchers[channel].add(client)
         self._subscribe(channel)
 
+    async def handle(self, channel: str, callback: Callable[[bytes], None]) -> None:
+        """Call `callback(payload)` on the event loop for every message on `channel`."""
+        self.handlers[channel] = callback
+        done = self._subscribe(channel)
+        if done is not None:
+            await done
+
     async def unwatch(self, channel: str, client: Client) -> None:
         watchers = self.watchers.get(channel)
         if watchers is None:
@@ -282,6 +283,9 @@ class Hub:
             return
         if kind != b"message":
             return
+        handler = self.handlers.get(channel)
+        if handler is not None:
+            handler(data)
         watchers = self.watchers.get(channel)
         if not watchers:
             return
