@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import getpass
 import json
+import os
 from collections.abc import Callable
 from typing import Annotated
 
@@ -78,6 +79,10 @@ def worker(
         _fail(exc)
     from workers.celery_app import app as celery_app
 
+    # Jobs (training above all) take the CPU teleop leaves; children inherit the niceness.
+    os.setpriority(
+        os.PRIO_PROCESS, 0, max(settings.worker_priority, os.getpriority(os.PRIO_PROCESS, 0))
+    )
     celery_app.worker_main(
         [
             "worker",

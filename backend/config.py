@@ -48,6 +48,9 @@ class Settings(BaseSettings):
     fleet_render_budget_ms: float = Field(
         default=4.0, ge=0, description="camera rendering per shard tick, wall milliseconds"
     )
+    worker_priority: int = Field(
+        default=10, ge=0, le=19, description="CPU niceness of job workers (batch work yields)"
+    )
     queue_grace_s: float = Field(
         default=30.0, ge=0, description="a disconnected tutor keeps their place this long"
     )

@@ -3,18 +3,22 @@
 Each tick (``1 / control_hz`` of sim time, paced to wall time divided by ``speed``):
 
 1. drain the latest teleop/policy command per robot from pub/sub (latest wins) and apply it;
-2. step the physics of every robot (`World.step`);
-3. detect subtasks and success (every 5th tick);
-4. publish state: for a driven robot on every tick that applied a new command, otherwise
-   often enough for ``STATE_MIN_HZ``; for an idle robot every 10th tick;
-5. read reliable control requests (assign, start/stop episode, …) from the streams of the
+2. step the physics of every robot and publish states as it goes: the robots whose state is
+   due this tick are stepped first, ``STATE_GROUP`` at a time, each group's states published
+   as soon as it is stepped (`World.step_in_groups`). A driven robot's state is due on every
+   tick that applied a new command, otherwise often enough for ``STATE_MIN_HZ``; an idle
+   robot's every 10th tick;
+3. record the applied commands; detect subtasks and success (every 5th tick);
+4. read reliable control requests (assign, start/stop episode, …) from the streams of the
    robots hinted since the last tick, and of every robot each ``CONTROL_SWEEP_EVERY`` ticks;
    acknowledge each after its effect is applied;
-6. record a frame for every robot in an episode and refresh the registry heartbeat once per
+5. record a frame for every robot in an episode and refresh the registry heartbeat once per
    second.
 
-State goes out before control requests and recording: a tutor's command → state latency is
-the wait for the next tick plus the command and physics phases only.
+State goes out before control requests, detection and recording: a tutor's command → state
+latency is the wait for the next tick, the command phase and the physics of the robots
+stepped before it. A state's ``subtasks_done`` and ``success`` are therefore those of the
+last detection (≤ 0.1 s old).
 
 Episode files are finished (fsync, rename) on a background thread so the disk never stalls
 the clock; ``episode_finished`` is emitted once the file is durable.
@@ -57,6 +61,8 @@ MODEL_VERSION = "sonny-1"
 IDLE_PUBLISH_EVERY = 10
 # Least state rate of a driven robot in [Hz]; ticks that apply a new command publish anyway.
 STATE_MIN_HZ = 30.0
+# Robots stepped between two publishes: smaller groups publish sooner, each costs one write.
+STATE_GROUP = 20
 PROGRESS_EVERY = 5
 # Every stream is read this often in ticks, for hints lost (a Redis reconnect) or never sent.
 CONTROL_SWEEP_EVERY = 10
@@ -150,6 +156,9 @@ class Shard:
             [f"robot:s{shard:02d}-r*:cmd", f"robot:s{shard:02d}-r*:ctl"],
         )
         self._control_hinted: set[str] = set()
+        self._commands_to_record: list[
+            tuple[EpisodeRecorder, float, int, str | None, float, dict[str, Any]]
+        ] = []
         self._state_credit_per_tick = STATE_MIN_HZ / control_hz
         self._control_ids = {bus.control_stream(s.robot_id): ">" for s in self.slots}
         self._last_heartbeat = 0.0
@@ -173,6 +182,8 @@ class Shard:
         self._publish_after_ms: list[float] = []
         self._command_age_ms: list[float] = []  # API publish → applied in a tick
         self._ticks_at_heartbeat = 0
+        self._publish_s = 0.0
+        self._phase_s_at_heartbeat: dict[str, float] = {}
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -240,13 +251,15 @@ class Shard:
         t0 = clock()
         self._drain_commands()
         t1 = clock()
-        self.world.step()
+        self._publish_s = 0.0
+        self._step_and_publish(t0)
         frames = self.world.frames()
-        t2 = clock()
+        t3 = clock()
+        t2 = t3 - self._publish_s
+        self._record_commands()
         if self.tick % PROGRESS_EVERY == 0:
             self._update_progress(frames)
-        self._publish(frames)
-        t3 = clock()
+        t3b = clock()
         if self.tick % CONTROL_SWEEP_EVERY == 0:
             self._control_hinted.clear()
             self._read_control(self._control_ids)
@@ -265,9 +278,8 @@ class Shard:
         phases["commands"] += t1 - t0
         phases["physics"] += t2 - t1
         phases["publish"] += t3 - t2
-        phases["control"] += t4 - t3
-        phases["recording"] += t5 - t4
-        self._publish_after_ms.append((t3 - t0) * 1000.0)
+        phases["control"] += t4 - t3b
+        phases["recording"] += t5 - t4 + t3b - t3
         self.tick += 1
 
     # ------------------------------------------------------------------ inputs
@@ -315,13 +327,23 @@ class Shard:
         if isinstance(t_api, float):
             self._command_age_ms.append((arrived_s - t_api) * 1000.0)
         if slot.recorder is not None:
-            slot.recorder.write_command(
-                self.world.time_s(slot.index),
-                seq,
-                slot.session or "",
-                arrived_s,
-                {k: v for k, v in payload.items() if k not in ("session",)},
+            # Written after this tick's states are out: recording is off the latency path.
+            self._commands_to_record.append(
+                (
+                    slot.recorder,
+                    self.world.time_s(slot.index),
+                    seq,
+                    slot.session,
+                    arrived_s,
+                    payload,
+                )
             )
+
+    def _record_commands(self) -> None:
+        for recorder, t_s, seq, session, arrived_s, payload in self._commands_to_record:
+            body = {k: v for k, v in payload.items() if k != "session"}
+            recorder.write_command(t_s, seq, session or "", arrived_s, body)
+        self._commands_to_record.clear()
 
     def _to_robot_command(self, slot: RobotSlot, payload: dict[str, Any]) -> RobotCommand | None:
         """Turn a bus command into a robot command.
@@ -597,10 +619,10 @@ class Shard:
 
     # ------------------------------------------------------------------ outputs
 
-    def _publish(self, frames: list[RobotFrame]) -> None:
-        batch: list[bytes] = []
+    def _states_due(self) -> list[int]:
+        """Indexes of the robots whose state goes out this tick (see the module docstring)."""
         publish_idle = self.tick % IDLE_PUBLISH_EVERY == 0
-        t_server_ms = time.time() * 1e3
+        due = []
         for slot in self.slots:
             if slot.driven():
                 slot.state_credit += self._state_credit_per_tick
@@ -610,17 +632,44 @@ class Shard:
                 slot.fresh_command = False
             elif not publish_idle:
                 continue
-            state = self._state(slot, frames, t_server_ms)
-            batch.append(resp_publish(slot.channel, bus.encode_state(state)))
-        if batch:
-            self._state_publisher.send_packed_command([b"".join(batch)], check_health=False)
+            due.append(slot.index)
+        return due
 
-    def _state(
-        self, slot: RobotSlot, frames: list[RobotFrame], t_server_ms: float
-    ) -> dict[str, Any]:
+    def _step_and_publish(self, started: float) -> None:
+        """Step the physics in groups, robots with a state due first, and publish each
+        group's states as soon as it is stepped: a state waits for its own robot's physics
+        and that of the robots before it, not for the whole shard's."""
+        due = self._states_due()
+        due_set = set(due)
+        groups: list[list[int]] = [
+            due[k : k + STATE_GROUP] for k in range(0, len(due), STATE_GROUP)
+        ]
+        rest = [i for i in range(len(self.slots)) if i not in due_set]
+        rest += list(range(len(self.slots), self.world.n_robots))  # a 0-robot shard's spare
+        if rest:
+            groups.append(rest)
+        for group in self.world.step_in_groups(groups):
+            if group is rest:
+                continue
+            publish_started = time.perf_counter()
+            t_server_ms = time.time() * 1e3
+            batch = [
+                resp_publish(
+                    self.slots[i].channel,
+                    bus.encode_state(
+                        self._state(self.slots[i], self.world.frame(i, copy=False), t_server_ms)
+                    ),
+                )
+                for i in group
+            ]
+            self._state_publisher.send_packed_command([b"".join(batch)], check_health=False)
+            now = time.perf_counter()
+            self._publish_s += now - publish_started
+            self._publish_after_ms.append((now - started) * 1000.0)
+
+    def _state(self, slot: RobotSlot, frame: RobotFrame, t_server_ms: float) -> dict[str, Any]:
         """The ``state`` message of one robot (docs/protocol.md); t_server_ms is the wall
-        clock in [ms] when the tick publishes."""
-        frame = frames[slot.index]
+        clock in [ms] when it is published."""
         progress = slot.progress
         f32 = np.float32
         return {
@@ -663,10 +712,13 @@ class Shard:
         """The shard's registry entry: its robots and its timing since the last heartbeat.
 
         ``tick_*_ms`` is the time a tick takes, ``late_*_ms`` how late it started against
-        its schedule, ``publish_after_*_ms`` how far into the tick states were published,
-        ``command_age_*_ms`` how long applied commands took from the API to their tick.
+        its schedule, ``publish_after_*_ms`` how far into the tick each group of states was
+        published,
+        ``command_age_*_ms`` how long applied commands took from the API to their tick,
+        ``phase_<name>_ms`` the mean time per tick spent in each phase.
         """
-        ticks = self.tick_ms[-(self.tick - self._ticks_at_heartbeat) :] if self.tick else []
+        period_ticks = self.tick - self._ticks_at_heartbeat
+        ticks = self.tick_ms[-period_ticks:] if period_ticks else []
         self._ticks_at_heartbeat = self.tick
         window = {
             "tick": ticks,
@@ -682,6 +734,11 @@ class Shard:
             "heartbeat_at": time.time(),
             "ticks": self.tick,
         }
+        for name, total_s in self.phase_s.items():
+            spent_s = total_s - self._phase_s_at_heartbeat.get(name, 0.0)
+            if period_ticks:
+                status[f"phase_{name}_ms"] = round(spent_s * 1000.0 / period_ticks, 3)
+        self._phase_s_at_heartbeat = dict(self.phase_s)
         for name, values in window.items():
             if values:
                 p50, p99 = np.percentile(values, [50, 99])

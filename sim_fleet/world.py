@@ -12,7 +12,7 @@ Commands from outside go through `apply_command`, which validates them first (se
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import mujoco
@@ -272,6 +272,17 @@ class World:
 
     def step(self) -> None:
         """Advance every robot by one control period: IK, then the physics substeps."""
+        for _ in self.step_in_groups([range(self.n_robots)]):
+            pass
+
+    def step_in_groups(self, groups: Sequence[Sequence[int]]) -> Iterator[Sequence[int]]:
+        """`step`, yielding each group of robots as soon as its physics is done.
+
+        IK runs for every robot first; then each group (together they must cover every
+        robot once) is stepped and read, and yielded, so a caller can publish those robots'
+        states while the next group steps. After the last group the World is where `step`
+        leaves it.
+        """
         # Arm joints are hinges: the Jacobian follows from their axes and anchors.
         jac = ik.hinge_jacobian(
             self._xaxis[:, self._arm_jnt], self._xanchor[:, self._arm_jnt], self._ee_pos
@@ -281,13 +292,16 @@ class World:
         self._ctrl[:, self._arm_act] = q_cmd
         self._ctrl[:, self._gripper_act] = self._gripper_ctrl(self.controller.gripper_cmd)
         m, substeps = self.model, self.substeps
-        for i, d in enumerate(self.datas):
-            d.ctrl[:] = self._ctrl[i]
-            for _ in range(substeps):
-                mujoco.mj_step2(m, d)
-                mujoco.mj_step1(m, d)
-            self._read_robot(i)
-        self._finish_read()
+        for group in groups:
+            for i in group:
+                d = self.datas[i]
+                d.ctrl[:] = self._ctrl[i]
+                for _ in range(substeps):
+                    mujoco.mj_step2(m, d)
+                    mujoco.mj_step1(m, d)
+                self._read_robot(i)
+            self._finish_read(group)
+            yield group
 
     @staticmethod
     def _gripper_ctrl(opening: np.ndarray) -> np.ndarray:
@@ -307,31 +321,36 @@ class World:
         self._xaxis[i] = v.xaxis
         self._xanchor[i] = v.xanchor
 
-    def _finish_read(self) -> None:
-        """Derive batched quantities (orientations, gripper openings) after reading robots."""
-        self._ee_quat[:] = ik.mat_to_quat(self._ee_mat.reshape(-1, 2, 3, 3))
-        fingers = self._qpos[:, self._finger_qadr]
-        self._gripper_open[:] = np.clip(fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0)
+    def _finish_read(self, robots: Sequence[int] | None = None) -> None:
+        """Derive batched quantities (orientations, gripper openings) after reading robots
+        (all of them, or the given ones)."""
+        rows: Any = slice(None) if robots is None or len(robots) == self.n_robots else list(robots)
+        self._ee_quat[rows] = ik.mat_to_quat(self._ee_mat[rows].reshape(-1, 2, 3, 3))
+        fingers = self._qpos[rows][:, self._finger_qadr]
+        self._gripper_open[rows] = np.clip(fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0)
 
     # ------------------------------------------------------------------ state
 
-    def frame(self, i: int) -> RobotFrame:
-        """The current state of robot i (arrays are copies)."""
+    def frame(self, i: int, copy: bool = True) -> RobotFrame:
+        """The current state of robot i; with copy=False its arrays are views that the next
+        tick overwrites (for a caller that converts them at once)."""
         c = self.controller
         objects = self._qpos[i, self._obj_qslice].reshape(-1, 7)
-        return RobotFrame(
-            t_s=float(self._time[i]),
-            qpos=self._qpos[i, : self._n_robot_q].copy(),
-            qvel=self._qvel[i].copy(),
-            ee_pos=self._ee_pos[i].copy(),
-            ee_quat=self._ee_quat[i].copy(),
-            gripper=self._gripper_open[i].copy(),
-            target_pos=c.target_pos[i].copy(),
-            target_quat=c.target_quat[i].copy(),
-            object_pos=objects[:, :3].copy(),
-            object_quat=objects[:, 3:].copy(),
-            clamped=c.clamped[i].copy(),
+        fields = (
+            self._qpos[i, : self._n_robot_q],
+            self._qvel[i],
+            self._ee_pos[i],
+            self._ee_quat[i],
+            self._gripper_open[i],
+            c.target_pos[i],
+            c.target_quat[i],
+            objects[:, :3],
+            objects[:, 3:],
+            c.clamped[i],
         )
+        if copy:
+            fields = tuple(f.copy() for f in fields)
+        return RobotFrame(float(self._time[i]), *fields)
 
     def frames(self) -> list[RobotFrame]:
         """The current state of every robot; cheaper than calling `frame` K times.
