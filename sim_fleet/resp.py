@@ -172,13 +172,11 @@ class PubSubSocket:
             return
         assert self._sock is not None
         try:
-            while True:
+            while True:  # until the socket has nothing more: a read may return a part
                 data = self._sock.recv(1 << 20)
                 if not data:
                     raise ConnectionError("Redis closed the subscription")
                 self._reader.feed(data)
-                if len(data) < 1 << 20:
-                    break
         except (BlockingIOError, ssl.SSLWantReadError):
             pass
         except OSError:

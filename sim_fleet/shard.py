@@ -162,7 +162,8 @@ class Shard:
         self._state_credit_per_tick = STATE_MIN_HZ / control_hz
         self._control_ids = {bus.control_stream(s.robot_id): ">" for s in self.slots}
         self._last_heartbeat = 0.0
-        self._state_publisher = _reply_off_connection(client)
+        self._state_publisher: Any = _reply_off_connection(client)
+        self._state_reconnect_at = 0.0
         self._control_conn = client.connection_pool.make_connection()
         self._control_command = self._control_conn.pack_command(
             "XREADGROUP",
@@ -223,7 +224,8 @@ class Shard:
         self._finisher.shutdown(wait=True)
         self.cameras.close()
         self._commands.close()
-        self._state_publisher.disconnect()
+        if self._state_publisher is not None:
+            self._state_publisher.disconnect()
         self._control_conn.disconnect()
         if self.slots:
             self.client.hdel(bus.ROBOTS_KEY, *self.by_id)
@@ -398,8 +400,14 @@ class Shard:
             return
         if streams is self._control_ids:
             # The sweep: the same 100-key command every time, packed once.
-            self._control_conn.send_packed_command(self._control_command, check_health=False)
-            replies = _stream_entries(self._control_conn.read_response())
+            try:
+                self._control_conn.send_packed_command(self._control_command, check_health=False)
+                replies = _stream_entries(self._control_conn.read_response())
+            except (redis.ConnectionError, OSError):
+                # The connection reconnects on the next sweep; unread requests stay pending.
+                log.warning("control stream read failed; retrying on the next sweep")
+                self._control_conn.disconnect()
+                return
         else:
             replies = _stream_entries(
                 self.client.xreadgroup("shard", f"shard-{self.shard}", streams, count=16)
@@ -662,10 +670,29 @@ class Shard:
                 )
                 for i in group
             ]
-            self._state_publisher.send_packed_command([b"".join(batch)], check_health=False)
+            self._write_states(b"".join(batch))
             now = time.perf_counter()
             self._publish_s += now - publish_started
             self._publish_after_ms.append((now - started) * 1000.0)
+
+    def _write_states(self, packed: bytes) -> None:
+        """Send packed PUBLISHes; a lost connection is reopened (at most once a second) and
+        the states of the ticks in between are dropped, as latest-wins states may be."""
+        if self._state_publisher is None:
+            if time.monotonic() < self._state_reconnect_at:
+                return
+            self._state_reconnect_at = time.monotonic() + 1.0
+            try:
+                self._state_publisher = _reply_off_connection(self.client)
+            except (redis.ConnectionError, OSError):
+                log.warning("state publisher reconnect failed; retrying in 1 s")
+                return
+        try:
+            self._state_publisher.send_packed_command([packed], check_health=False)
+        except (redis.ConnectionError, OSError):
+            log.warning("state publisher connection lost; reconnecting")
+            self._state_publisher.disconnect()
+            self._state_publisher = None
 
     def _state(self, slot: RobotSlot, frame: RobotFrame, t_server_ms: float) -> dict[str, Any]:
         """The ``state`` message of one robot (docs/protocol.md); t_server_ms is the wall

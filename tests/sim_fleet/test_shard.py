@@ -47,6 +47,25 @@ def _ticks(shard: Shard, n: int) -> None:
         time.sleep(0.002)  # let pub/sub deliveries land between ticks
 
 
+def _watch_states(client: redis.Redis, rid: str) -> Any:
+    pubsub = client.pubsub(ignore_subscribe_messages=True)
+    pubsub.subscribe(bus.state_channel(rid))
+    time.sleep(0.05)
+    return pubsub
+
+
+def _states(pubsub: Any, wait_s: float = 0.3) -> list[dict[str, Any]]:
+    """Every state the subscription receives within wait_s [s] (None also stands for the
+    ignored subscribe confirmation: keep reading)."""
+    states = []
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline:
+        message = pubsub.get_message(timeout=0.02)
+        if message is not None:
+            states.append(bus.decode_state(message["data"]))
+    return states
+
+
 def _start(client: redis.Redis, shard: Shard, rid: str, session: str = "S1") -> None:
     _control(client, rid, "assign", task="pick_place", session=session, tutor_id=7, seed=3)
     _control(client, rid, "start_episode", session=session)
@@ -139,25 +158,103 @@ def test_state_is_published_with_the_last_applied_seq(
     shard: Shard, redis_client: redis.Redis
 ) -> None:
     rid = "s00-r001"
-    pubsub = redis_client.pubsub(ignore_subscribe_messages=True)
-    pubsub.subscribe(bus.state_channel(rid))
-    time.sleep(0.05)
+    pubsub = _watch_states(redis_client, rid)
     _start(redis_client, shard, rid)
     target = shard.world.frame(1).target_pos.copy()
     _command(
         redis_client, rid, seq=41, session="S1", kind="target", pos=target.tolist(), t_client=1234.5
     )
     _ticks(shard, 3)
-    states = []
-    deadline = time.monotonic() + 1.0
-    while time.monotonic() < deadline:
-        # None also stands for the (ignored) subscribe confirmation: keep reading.
-        message = pubsub.get_message(timeout=0.05)
-        if message is not None:
-            states.append(bus.decode_state(message["data"]))
+    states = _states(pubsub, 1.0)
     pubsub.close()
     assert states and states[-1]["seq"] == 41 and states[-1]["t_client"] == 1234.5
     assert states[-1]["state"] == "teleop" and len(states[-1]["ee_pos"]) == 6
+
+
+def test_a_driven_robot_publishes_each_new_command_and_at_least_30_hz_without(
+    shard: Shard, redis_client: redis.Redis
+) -> None:
+    rid = "s00-r000"
+    pubsub = _watch_states(redis_client, rid)
+    _start(redis_client, shard, rid)
+    _states(pubsub)
+    # No commands: states still come at >= 30 Hz of sim time (ticks are 50 Hz).
+    for _ in range(50):
+        shard.step_once()
+    quiet = _states(pubsub)
+    assert 30 <= len(quiet) <= 34
+    # A command on every tick: every tick's state carries the command it applied.
+    target = shard.world.frame(0).target_pos.copy()
+    for seq in range(1, 11):
+        _command(redis_client, rid, seq=seq, session="S1", kind="target", pos=target.tolist())
+        time.sleep(0.01)  # delivered before the tick
+        shard.step_once()
+    driven = _states(pubsub)
+    pubsub.close()
+    assert [s["seq"] for s in driven] == list(range(1, 11))
+    assert all(s["t_server"] > 0 and len(s["qvel"]) == len(s["qpos"]) for s in driven)
+
+
+def test_control_requests_apply_on_the_next_tick_and_unhinted_ones_on_the_sweep(
+    shard: Shard, redis_client: redis.Redis
+) -> None:
+    from sim_fleet.shard import CONTROL_SWEEP_EVERY
+
+    _control(redis_client, "s00-r000", "assign", task="pick_place", session="S1", seed=1)
+    time.sleep(0.05)
+    shard.step_once()
+    assert shard.by_id["s00-r000"].session == "S1", "a hinted request applies at once"
+    # Written without the hint (another client, or a hint lost in a reconnect).
+    redis_client.xadd(
+        bus.control_stream("s00-r001"),
+        bus.encode_control("assign", task="pick_place", session="S2", seed=2),  # type: ignore[arg-type]
+    )
+    for _ in range(CONTROL_SWEEP_EVERY + 1):
+        shard.step_once()
+    assert shard.by_id["s00-r001"].session == "S2"
+
+
+def test_finished_episodes_carry_the_motion_stats_of_their_file(
+    shard: Shard, redis_client: redis.Redis, tmp_path: Path
+) -> None:
+    from sim_fleet.episode_stats import summarize_motion
+
+    rid = "s00-r000"
+    _start(redis_client, shard, rid)
+    start = shard.world.frame(0).target_pos.copy()
+    for seq in range(1, 40):
+        goal = start + np.array([[0.002 * seq, 0.0, 0.0], [0.0, 0.0, 0.0]])
+        _command(redis_client, rid, seq=seq, session="S1", kind="target", pos=goal.tolist())
+        _ticks(shard, 1)
+    _control(redis_client, rid, "stop_episode", outcome="success")
+    _ticks(shard, 1)
+    shard._finisher.submit(lambda: None).result()
+    finished = _events(redis_client)[-1][1]
+    episode = read_episode(tmp_path / finished["file_path"])
+    from_file = summarize_motion(episode.t_s, episode.ee_pos, episode.gripper).as_dict()
+    assert finished["motion"]["path_length_m"] > 0.05
+    for name, value in from_file.items():
+        # The file stores float32: the shard's stats (float64) agree to that precision; an
+        # interval at the idle threshold may count differently.
+        tolerance = 0.05 if name == "idle_fraction" else 1e-4
+        assert finished["motion"][name] == pytest.approx(value, rel=1e-3, abs=tolerance), name
+
+
+def test_commands_flow_again_after_redis_drops_the_subscription(
+    shard: Shard, redis_client: redis.Redis
+) -> None:
+    rid = "s00-r000"
+    _start(redis_client, shard, rid)
+    redis_client.client_kill_filter(_type="pubsub")
+    target = shard.world.frame(0).target_pos.copy()
+    deadline = time.monotonic() + 5.0
+    seq = 0
+    while shard.by_id[rid].last_seq < 1:
+        assert time.monotonic() < deadline, "commands never reached the robot again"
+        seq += 1
+        _command(redis_client, rid, seq=seq, session="S1", kind="target", pos=target.tolist())
+        _ticks(shard, 5)
+    assert shard._commands.reconnects == 1
 
 
 @pytest.mark.slow

@@ -9,6 +9,7 @@ import time
 import httpx
 import numpy as np
 import pytest
+import redis
 from sqlalchemy.orm import Session
 from websockets.exceptions import ConnectionClosedError
 
@@ -171,3 +172,31 @@ def test_path_traversal_on_download_fails(api: ApiServer, http: httpx.Client, db
         res = http.get(f"/api/episodes/{attempt}/file", headers=bearer(admin_token))
         assert res.status_code == 404
         assert "root:" not in res.text
+
+
+def test_teleop_resumes_after_redis_drops_every_connection(
+    api: ApiServer, db: Session, fleet: subprocess.Popen[bytes], redis_client: redis.Redis
+) -> None:
+    tutor, _, _ = _tutor(db, api)
+    try:
+        tutor.send(type="join", tasks=["pick_place"])
+        tutor.wait_for("assigned")
+        tutor.send(type="start")
+        state = tutor.wait_for("state", state="teleop")
+        # The API's subscriber and command publisher, the shard's command subscription and
+        # every pooled connection: all of them reconnect on their own.
+        redis_client.client_kill_filter(_type="pubsub")
+        redis_client.client_kill_filter(_type="normal")
+        deadline = time.monotonic() + 10.0
+        while True:
+            assert time.monotonic() < deadline, "no state reflected a command after the drop"
+            seq = tutor.command(
+                kind="target", pos=[state["target_pos"][:3], state["target_pos"][3:]]
+            )
+            try:
+                tutor.wait_for("state", timeout_s=0.2, seq=seq)
+                break
+            except TimeoutError:
+                continue
+    finally:
+        tutor.close()
