@@ -8,7 +8,8 @@ Each tick (``1 / control_hz`` of sim time, paced to wall time divided by ``speed
    as soon as it is stepped (`World.step_in_groups`). A driven robot's state is due on every
    tick that applied a new command, otherwise often enough for ``STATE_MIN_HZ``; an idle
    robot's every 10th tick;
-3. record the applied commands; detect subtasks and success (every 5th tick);
+3. record the applied commands; detect subtasks and success (10 Hz, a fifth of the robots
+   each tick);
 4. read reliable control requests (assign, start/stop episode, …) from the streams of the
    robots hinted since the last tick, and of every robot each ``CONTROL_SWEEP_EVERY`` ticks;
    acknowledge each after its effect is applied;
@@ -259,8 +260,7 @@ class Shard:
         t3 = clock()
         t2 = t3 - self._publish_s
         self._record_commands()
-        if self.tick % PROGRESS_EVERY == 0:
-            self._update_progress(frames)
+        self._update_progress(frames)
         t3b = clock()
         if self.tick % CONTROL_SWEEP_EVERY == 0:
             self._control_hinted.clear()
@@ -613,8 +613,13 @@ class Shard:
                 slot.motion.append(frame.t_s, frame.ee_pos, frame.gripper)
 
     def _update_progress(self, frames: list[RobotFrame]) -> None:
-        """Subtask and success checks, at 10 Hz: 0.1 s resolution for a fifth of the cost."""
-        for slot in self.slots:
+        """Subtask and success checks, at 10 Hz: 0.1 s resolution for a fifth of the cost.
+
+        A fifth of the robots each tick, not all of them every fifth tick: the same work,
+        without a long tick every 0.1 s.
+        """
+        phase = self.tick % PROGRESS_EVERY
+        for slot in self.slots[phase::PROGRESS_EVERY]:
             if slot.recorder is None or slot.progress is None:
                 continue
             frame = frames[slot.index]

@@ -300,7 +300,12 @@ class World:
                     mujoco.mj_step2(m, d)
                     mujoco.mj_step1(m, d)
                 self._read_robot(i)
-            self._finish_read(group)
+                self._finish_quat(i)
+            rows = list(group)
+            fingers = self._qpos[rows][:, self._finger_qadr]
+            self._gripper_open[rows] = np.clip(
+                fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0
+            )
             yield group
 
     @staticmethod
@@ -321,13 +326,21 @@ class World:
         self._xaxis[i] = v.xaxis
         self._xanchor[i] = v.xanchor
 
-    def _finish_read(self, robots: Sequence[int] | None = None) -> None:
-        """Derive batched quantities (orientations, gripper openings) after reading robots
-        (all of them, or the given ones)."""
-        rows: Any = slice(None) if robots is None or len(robots) == self.n_robots else list(robots)
-        self._ee_quat[rows] = ik.mat_to_quat(self._ee_mat[rows].reshape(-1, 2, 3, 3))
-        fingers = self._qpos[rows][:, self._finger_qadr]
-        self._gripper_open[rows] = np.clip(fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0)
+    def _finish_read(self) -> None:
+        """Derive batched quantities (orientations, gripper openings) after reading robots."""
+        self._ee_quat[:] = ik.mat_to_quat(self._ee_mat.reshape(-1, 2, 3, 3))
+        fingers = self._qpos[:, self._finger_qadr]
+        self._gripper_open[:] = np.clip(fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0)
+
+    def _finish_quat(self, i: int) -> None:
+        """Robot i's end-effector quaternions from their matrices, with MuJoCo's C
+        conversion (numpy's per-call overhead would dominate a batch of a few robots);
+        the same convention as `ik.mat_to_quat` (w >= 0)."""
+        quat, mats = self._ee_quat[i], self._ee_mat[i]
+        for arm in (0, 1):
+            mujoco.mju_mat2Quat(quat[arm], mats[arm])
+            if quat[arm, 0] < 0.0:
+                quat[arm] *= -1.0
 
     # ------------------------------------------------------------------ state
 
