@@ -32,6 +32,7 @@ import gc
 import logging
 import os
 import signal
+import threading
 import time
 import uuid
 from concurrent.futures import ThreadPoolExecutor
@@ -157,6 +158,9 @@ class Shard:
             [f"robot:s{shard:02d}-r*:cmd", f"robot:s{shard:02d}-r*:ctl"],
         )
         self._control_hinted: set[str] = set()
+        # The control phase's pending writes (see `_read_control`); None outside it.
+        self._writes: Any = None
+        self._tick_thread = threading.get_ident()
         self._commands_to_record: list[
             tuple[EpisodeRecorder, float, int, str | None, float, dict[str, Any]]
         ] = []
@@ -412,6 +416,21 @@ class Shard:
             replies = _stream_entries(
                 self.client.xreadgroup("shard", f"shard-{self.shard}", streams, count=16)
             )
+        # Everything the requests write (events, registry, hints, acks) goes out as one
+        # pipeline after they are applied: one round trip, not one per write, which on a busy
+        # machine can each cost a wait for a core.
+        self._writes = self.client.pipeline(transaction=False)
+        try:
+            self._apply_requests(replies)
+        finally:
+            writes, self._writes = self._writes, None
+            writes.execute()
+
+    def _apply_requests(
+        self, replies: list[tuple[str, list[tuple[bytes, dict[bytes, bytes]]]]]
+    ) -> None:
+        writes = self._writes
+        assert writes is not None
         for stream, entries in replies:
             rid = stream.split(":")[1]
             for entry_id, fields in entries:
@@ -430,7 +449,7 @@ class Shard:
                     except Exception as exc:  # one bad request must not stop the other robots
                         log.exception("control request on %s failed", rid)
                         self._emit("fault", robot_id=rid, reason=f"control request failed: {exc}")
-                self.client.xack(stream, "shard", entry_id)
+                writes.xack(stream, "shard", entry_id)
 
     def _apply_control(self, slot: RobotSlot, kind: str, body: dict[str, Any]) -> None:
         if kind == "assign":
@@ -482,9 +501,10 @@ class Shard:
         elif kind == "load_policy":
             slot.mode = "policy"
         # The registry shows the change now, not at the next heartbeat.
-        self.client.hset(bus.ROBOTS_KEY, slot.robot_id, self._registry_entry(slot))
+        writes = self._writes if self._writes is not None else self.client
+        writes.hset(bus.ROBOTS_KEY, slot.robot_id, self._registry_entry(slot))
         if slot.state == "idle" and slot.session is None:
-            self.client.publish(bus.ROBOT_FREE_CHANNEL, slot.robot_id)
+            writes.publish(bus.ROBOT_FREE_CHANNEL, slot.robot_id)
 
     @staticmethod
     def _new_seed() -> int:
@@ -791,7 +811,11 @@ class Shard:
         )
 
     def _emit(self, kind: str, **fields: Any) -> None:
-        self.client.xadd(
+        """Append to ``fleet:events``: with the control phase's writes when called from it,
+        else at once (the finisher thread always writes at once)."""
+        on_tick_thread = threading.get_ident() == self._tick_thread
+        writes = self._writes if self._writes is not None and on_tick_thread else self.client
+        writes.xadd(
             bus.EVENTS_STREAM,
             bus.encode_event(kind, **fields),  # type: ignore[arg-type]
             maxlen=bus.EVENTS_MAXLEN,
