@@ -94,6 +94,8 @@ class RobotSlot:
     hand: list[teleop_mapping.TeleopState | None] = field(default_factory=lambda: [None, None])
     markers: list[dict[str, Any]] = field(default_factory=list)
     motion: MotionTrace | None = None
+    # The tick whose control phase started the episode: that tick's frame predates the reset.
+    episode_started_tick: int = -1
     # A command applied since the last published state, which must carry its seq.
     fresh_command: bool = False
     # Publishes owed towards STATE_MIN_HZ; one is due when it reaches 1.
@@ -261,10 +263,11 @@ class Shard:
         self._publish_s = 0.0
         self._step_and_publish(t0)
         frames = self.world.frames()
+        finite = self.world.finite()
         t3 = clock()
         t2 = t3 - self._publish_s
         self._record_commands()
-        self._update_progress(frames)
+        self._update_progress(frames, finite)
         t3b = clock()
         if self.tick % CONTROL_SWEEP_EVERY == 0:
             self._control_hinted.clear()
@@ -274,7 +277,7 @@ class Shard:
             self._control_hinted.clear()
             self._read_control(hinted)
         t4 = clock()
-        self._record(frames)
+        self._record(frames, finite)
         if self.cameras.requests:
             recorders = {s.index: s.recorder for s in self.slots if s.recorder is not None}
             self.cameras.render_due(self.world.datas, recorders)
@@ -548,6 +551,7 @@ class Shard:
         slot.progress = TaskProgress(get_task(slot.task), self.world.object_names)
         slot.markers = []
         slot.motion = MotionTrace()
+        slot.episode_started_tick = self.tick
         slot.hand = [None, None]
         slot.last_seq = -1
         if slot.index in self.cameras.requests:
@@ -618,12 +622,14 @@ class Shard:
 
         self._finisher.submit(finish)
 
-    def _record(self, frames: list[RobotFrame]) -> None:
+    def _record(self, frames: list[RobotFrame], finite: np.ndarray) -> None:
         for slot in self.slots:
             if slot.recorder is None:
                 continue
+            if slot.episode_started_tick == self.tick:
+                continue  # frames were taken before the control phase reset this robot
             frame = frames[slot.index]
-            if not np.all(np.isfinite(frame.qpos)):
+            if not finite[slot.index]:
                 self._emit("fault", robot_id=slot.robot_id, reason="physics diverged")
                 self._finish_episode(slot, "failure", reason="physics diverged")
                 self._reset(slot, slot.task, self._new_seed())
@@ -632,7 +638,7 @@ class Shard:
             if slot.motion is not None:
                 slot.motion.append(frame.t_s, frame.ee_pos, frame.gripper)
 
-    def _update_progress(self, frames: list[RobotFrame]) -> None:
+    def _update_progress(self, frames: list[RobotFrame], finite: np.ndarray) -> None:
         """Subtask and success checks, at 10 Hz: 0.1 s resolution for a fifth of the cost.
 
         A fifth of the robots each tick, not all of them every fifth tick: the same work,
@@ -643,7 +649,7 @@ class Shard:
             if slot.recorder is None or slot.progress is None:
                 continue
             frame = frames[slot.index]
-            if not np.all(np.isfinite(frame.qpos)):
+            if not finite[slot.index]:
                 continue  # `_record` ends the episode
             for name in slot.progress.update(frame):
                 slot.recorder.write_event(

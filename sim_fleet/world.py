@@ -397,6 +397,10 @@ class World:
             for i in range(self.n_robots)
         ]
 
+    def finite(self) -> np.ndarray:
+        """(K,) True for each robot whose joint positions are all finite (physics sound)."""
+        return np.isfinite(self._qpos).all(axis=1)  # type: ignore[no-any-return]
+
     def time_s(self, i: int) -> float:
         """Robot i's time since its last reset in [s]."""
         return float(self.datas[i].time)

@@ -233,6 +233,10 @@ def test_finished_episodes_carry_the_motion_stats_of_their_file(
     episode = read_episode(tmp_path / finished["file_path"])
     from_file = summarize_motion(episode.t_s, episode.ee_pos, episode.gripper).as_dict()
     assert finished["motion"]["path_length_m"] > 0.05
+    assert finished["motion"]["duration_s"] > 0.5
+    assert 0 < episode.t_s[0] <= 0.02 + 1e-9 and np.all(np.diff(episode.t_s) > 0), (
+        "frames start at the reset and only move forward"
+    )
     for name, value in from_file.items():
         # The file stores float32: the shard's stats (float64) agree to that precision; an
         # interval at the idle threshold may count differently.
