@@ -7,7 +7,13 @@ from fastapi import APIRouter
 from backend.auth.dependencies import AdminOnly, AnyUser, Staff
 from backend.dependencies import RedisDep, SessionDep, SettingsDep
 from backend.fleet import service
-from backend.fleet.schemas import RobotPublic, RobotsPublic, RobotUpdate, TaskPublic
+from backend.fleet.schemas import (
+    RobotPublic,
+    RobotsPublic,
+    RobotUpdate,
+    ShardPublic,
+    TaskPublic,
+)
 from backend.kit.errors import NotFound
 
 router = APIRouter(prefix="/api", tags=["fleet"])
@@ -47,6 +53,12 @@ def update_robot(
         if view.id == robot_id:
             return view
     raise NotFound(f"no robot with id {robot_id!r}")
+
+
+@router.get("/shards", response_model=list[ShardPublic])
+def list_shards(_: Staff, redis_client: RedisDep, settings: SettingsDep) -> list[ShardPublic]:
+    """Fleet shards with their robots and their last second of tick timing."""
+    return service.shard_views(redis_client, settings.heartbeat_timeout_s)
 
 
 @router.get("/tasks", response_model=list[TaskPublic])

@@ -27,6 +27,25 @@ class RobotsPublic(ReadSchema):
     online: int
 
 
+class ShardPublic(ReadSchema):
+    """A fleet shard as it last reported itself (``fleet:shards``, once a second)."""
+
+    shard: int
+    online: bool
+    pid: int | None
+    robots: int
+    driven: int = Field(description="robots in teleop, policy or hold")
+    heartbeat_age_s: float
+    ticks: int
+    timing_ms: dict[str, float] = Field(
+        default_factory=dict,
+        description="tick_p50/p99 (duration), late_p50/p99 (start against schedule), "
+        "publish_after_p50/p99 (how far into a tick states go out), command_age_p50/p99 "
+        "(API publish to the tick that applied it), phase_<name> (mean per tick), in ms, "
+        "over the last second",
+    )
+
+
 class RobotUpdate(WriteSchema):
     maintenance: bool | None = None
     allowed_tasks: list[str] | None = Field(

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import time
 
+import orjson
 import redis
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.fleet.models import Robot, Task
-from backend.fleet.schemas import RobotPublic
+from backend.fleet.schemas import RobotPublic, ShardPublic
 from backend.kit.errors import InvalidInput, NotFound
 from sim_fleet import bus
 
@@ -40,6 +41,30 @@ def robots_online(client: redis.Redis, heartbeat_timeout_s: float) -> int:
     now = time.time()
     entries = bus.decode_registry(client.hgetall(bus.ROBOTS_KEY))
     return sum(e.online(now, heartbeat_timeout_s) for e in entries)
+
+
+def shard_views(client: redis.Redis, heartbeat_timeout_s: float) -> list[ShardPublic]:
+    """Every shard in ``fleet:shards``, by number, with its last second of tick timing."""
+    now = time.time()
+    views = []
+    for raw in client.hgetall(bus.SHARDS_KEY).values():  # type: ignore[union-attr]
+        status = orjson.loads(raw)
+        age_s = max(0.0, now - float(status.get("heartbeat_at", 0.0)))
+        views.append(
+            ShardPublic(
+                shard=int(status["shard"]),
+                online=age_s <= heartbeat_timeout_s,
+                pid=status.get("pid"),
+                robots=int(status.get("robots", 0)),
+                driven=int(status.get("driven", 0)),
+                heartbeat_age_s=round(age_s, 3),
+                ticks=int(status.get("ticks", 0)),
+                timing_ms={
+                    k.removesuffix("_ms"): float(v) for k, v in status.items() if k.endswith("_ms")
+                },
+            )
+        )
+    return sorted(views, key=lambda v: v.shard)
 
 
 def robot_views(db: Session, client: redis.Redis, heartbeat_timeout_s: float) -> list[RobotPublic]:
