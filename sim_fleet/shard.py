@@ -27,6 +27,7 @@ the clock; ``episode_finished`` is emitted once the file is durable.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import gc
 import logging
@@ -69,6 +70,8 @@ PROGRESS_EVERY = 5
 # Every stream is read this often in ticks, for hints lost (a Redis reconnect) or never sent.
 CONTROL_SWEEP_EVERY = 10
 HEARTBEAT_PERIOD_S = 1.0
+# Next to an episode file whose ``episode_finished`` Redis does not have yet.
+PENDING_EVENT_SUFFIX = ".event.json"
 OUTCOMES = ("success", "failure", "discard")
 
 
@@ -184,6 +187,9 @@ class Shard:
             *self._control_ids.values(),
         )
         self.stop_requested = False
+        # How long a finished episode's event is retried before it waits for a restart [s].
+        self.emit_retry_s = 60.0
+        self._redis_warned_at = -float("inf")
         # Since the last heartbeat: how late ticks started and how long into a tick the
         # states went out, in [ms] (the shard's share of a tutor's latency).
         self._late_ms: list[float] = []
@@ -197,6 +203,9 @@ class Shard:
 
     def start(self) -> None:
         """Recover orphaned episodes, create control groups, subscribe, register robots."""
+        for pending in sorted(self.episodes_dir.rglob(f"*{PENDING_EVENT_SUFFIX}")):
+            self._emit("episode_finished", **orjson.loads(pending.read_bytes()))
+            pending.unlink()
         for episode in recover_partials(self.episodes_dir):
             self._emit(
                 "episode_recovered",
@@ -234,17 +243,25 @@ class Shard:
         if self._state_publisher is not None:
             self._state_publisher.disconnect()
         self._control_conn.disconnect()
-        if self.slots:
-            self.client.hdel(bus.ROBOTS_KEY, *self.by_id)
-        self.client.hdel(bus.SHARDS_KEY, str(self.shard))
+        with contextlib.suppress(redis.RedisError):  # Redis may be the reason we stop
+            if self.slots:
+                self.client.hdel(bus.ROBOTS_KEY, *self.by_id)
+            self.client.hdel(bus.SHARDS_KEY, str(self.shard))
 
     def run(self, max_ticks: int | None = None) -> None:
-        """Tick until stopped, paced to wall time."""
+        """Tick until stopped, paced to wall time. While Redis is unreachable the robots keep
+        stepping and recording; what needed Redis in those ticks is retried or dropped."""
         next_t = time.perf_counter()
         while not self.stop_requested and (max_ticks is None or self.tick < max_ticks):
             started = time.perf_counter()
             self._late_ms.append((started - next_t) * 1000.0)
-            self.step_once()
+            try:
+                self.step_once()
+            except (redis.ConnectionError, redis.TimeoutError) as exc:
+                self.tick += 1
+                if started > self._redis_warned_at + 5.0:
+                    self._redis_warned_at = started
+                    log.warning("Redis unreachable (%s); the robots keep running", exc)
             self.tick_ms.append((time.perf_counter() - started) * 1000.0)
             if len(self.tick_ms) > 10_000:
                 del self.tick_ms[:5_000]
@@ -609,18 +626,45 @@ class Shard:
                 log.exception("finishing episode %s failed", episode_id)
                 self._emit("fault", robot_id=fields["robot_id"], reason=f"finish failed: {exc}")
                 return
-            self._emit(
-                "episode_finished",
+            event = {
                 **fields,
-                file_path=f"episodes/{recorded.relpath}",
-                bytes=recorded.bytes,
-                sha256=recorded.sha256,
-                frame_count=recorded.frame_count,
-                duration_s=recorded.duration_s,
-                motion=_motion_summary(motion),
-            )
+                "file_path": f"episodes/{recorded.relpath}",
+                "bytes": recorded.bytes,
+                "sha256": recorded.sha256,
+                "frame_count": recorded.frame_count,
+                "duration_s": recorded.duration_s,
+                "motion": _motion_summary(motion),
+            }
+            self._announce_finished(recorded.path, event)
 
         self._finisher.submit(finish)
+
+    def _announce_finished(self, path: Path, event: dict[str, Any]) -> None:
+        """Emit ``episode_finished`` for a durable file, surviving Redis and shard outages.
+
+        The event is first written next to the file (``<file>.event.json``) and removed once
+        Redis has it; a shard that starts re-emits every such file it finds, so an episode is
+        registered even if Redis was down or the shard died in between. The registry applies
+        events by episode id, so one emitted twice is harmless.
+        """
+        pending = path.with_name(path.name + PENDING_EVENT_SUFFIX)
+        tmp = pending.with_name(pending.name + ".tmp")
+        tmp.write_bytes(orjson.dumps(event))
+        os.replace(tmp, pending)
+        deadline = time.monotonic() + self.emit_retry_s
+        delay = 0.05
+        while True:
+            try:
+                self._emit("episode_finished", **event)
+            except (redis.ConnectionError, redis.TimeoutError, OSError):
+                if time.monotonic() + delay > deadline:
+                    log.error("episode %s stays pending in %s", event["episode_id"], pending)
+                    return
+                time.sleep(delay)
+                delay = min(2 * delay, 2.0)
+                continue
+            pending.unlink(missing_ok=True)
+            return
 
     def _record(self, frames: list[RobotFrame], finite: np.ndarray) -> None:
         for slot in self.slots:

@@ -299,3 +299,38 @@ def test_shard_killed_mid_episode_is_recovered_on_restart(
     episode = read_episode(tmp_path / recovered["file_path"])
     assert 0 < len(episode.t_s) == recovered["frame_count"] <= 7.5 * 50
     assert not list(tmp_path.rglob("*.mcap.partial"))
+
+
+@pytest.mark.slow
+def test_an_episode_ended_while_redis_is_down_is_registered_once_it_is_back(
+    tmp_path: Path,
+) -> None:
+    from backend.kit.redis import free_port, start_redis_server
+
+    port = free_port()
+    server = start_redis_server(port, tmp_path / "redis")
+    client = redis.Redis.from_url(f"redis://127.0.0.1:{port}/0")
+    shard = Shard(client, shard=0, n_robots=1, episodes_dir=tmp_path / "episodes")
+    shard.emit_retry_s = 0.5
+    try:
+        shard.start()
+        _start(client, shard, "s00-r000")
+        episode_id = shard.by_id["s00-r000"].episode_id
+        server.terminate()
+        server.wait()
+        shard.run(max_ticks=shard.tick + 50)  # the robots keep running without Redis
+        assert shard.world.time_s(0) > 0.9
+        shard.close()  # stopping ends the episode; its event cannot reach Redis
+        pending = list((tmp_path / "episodes").rglob("*.event.json"))
+        assert len(pending) == 1, "the ended episode waits on disk for Redis"
+        server = start_redis_server(port, tmp_path / "redis")
+        restarted = Shard(client, shard=0, n_robots=1, episodes_dir=tmp_path / "episodes")
+        restarted.start()
+        restarted.close()
+        finished = [body for kind, body in _events(client) if kind == "episode_finished"]
+        assert [body["episode_id"] for body in finished] == [episode_id]
+        assert finished[0]["reason"] == "shard stopped" and finished[0]["frame_count"] > 40
+        assert not list((tmp_path / "episodes").rglob("*.event.json"))
+    finally:
+        server.terminate()
+        server.wait()
