@@ -65,10 +65,7 @@ def bench_teleop(
         int | None,
         typer.Option(help="processes running the bots (default: one per core, at most 4)", min=1),
     ] = None,
-    shards: Annotated[
-        int | None,
-        typer.Option(help="fleet shards of the private stack (default 1)", min=1),
-    ] = None,
+    shards: Annotated[int, typer.Option(help="fleet shards of the private stack", min=1)] = 1,
     bot_nice: Annotated[
         int,
         typer.Option(help="CPU niceness of the bot processes (0 to 19)", min=0, max=19),

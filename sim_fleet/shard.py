@@ -196,7 +196,6 @@ class Shard:
         self._publish_after_ms: list[float] = []
         self._command_age_ms: list[float] = []  # API publish → applied in a tick
         self._ticks_at_heartbeat = 0
-        self._publish_s = 0.0
         self._phase_s_at_heartbeat: dict[str, float] = {}
 
     # ------------------------------------------------------------------ lifecycle
@@ -277,12 +276,11 @@ class Shard:
         t0 = clock()
         self._drain_commands()
         t1 = clock()
-        self._publish_s = 0.0
-        self._step_and_publish(t0)
+        publish_s = self._step_and_publish(t0)
         frames = self.world.frames()
         finite = self.world.finite()
         t3 = clock()
-        t2 = t3 - self._publish_s
+        t2 = t3 - publish_s
         self._record_commands()
         self._update_progress(frames, finite)
         t3b = clock()
@@ -718,10 +716,13 @@ class Shard:
             due.append(slot.index)
         return due
 
-    def _step_and_publish(self, started: float) -> None:
+    def _step_and_publish(self, started: float) -> float:
         """Step the physics in groups, robots with a state due first, and publish each
         group's states as soon as it is stepped: a state waits for its own robot's physics
-        and that of the robots before it, not for the whole shard's."""
+        and that of the robots before it, not for the whole shard's.
+
+        Returns the wall time in [s] spent publishing (the rest was physics)."""
+        publish_s = 0.0
         due = self._states_due()
         due_set = set(due)
         groups: list[list[int]] = [
@@ -747,8 +748,9 @@ class Shard:
             ]
             self._write_states(b"".join(batch))
             now = time.perf_counter()
-            self._publish_s += now - publish_started
+            publish_s += now - publish_started
             self._publish_after_ms.append((now - started) * 1000.0)
+        return publish_s
 
     def _write_states(self, packed: bytes) -> None:
         """Send packed PUBLISHes; a lost connection is reopened (at most once a second) and
@@ -815,8 +817,8 @@ class Shard:
 
         ``tick_*_ms`` is the time a tick takes, ``late_*_ms`` how late it started against
         its schedule, ``publish_after_*_ms`` how far into the tick each group of states was
-        published,
-        ``command_age_*_ms`` how long applied commands took from the API to their tick,
+        published, ``command_age_*_ms`` how long applied commands took from the API to their
+        tick,
         ``phase_<name>_ms`` the mean time per tick spent in each phase.
         """
         period_ticks = self.tick - self._ticks_at_heartbeat

@@ -207,11 +207,6 @@ def split_robots(robots: int, shards: int) -> list[int]:
     return [robots // shards + (1 if k < robots % shards else 0) for k in range(shards)]
 
 
-def default_shards(robots: int) -> int:
-    """One shard: on a 2-core machine a second shard process costs more CPU than it saves."""
-    return 1
-
-
 def default_bot_processes(sessions: int) -> int:
     return max(1, min(os.cpu_count() or 1, 4, -(-sessions // 25)))
 
@@ -226,7 +221,7 @@ def run_teleop_benchmark(
     command_hz: float = 30.0,
     bot_processes: int | None = None,
     bot_nice: int = 0,
-    shards: int | None = None,
+    shards: int = 1,
 ) -> dict[str, Any]:
     """Run the benchmark and return its result object.
 
@@ -241,7 +236,8 @@ def run_teleop_benchmark(
         bot_processes: worker processes for the bots; None: one per core, at most 4, and
             no more than one per 25 bots.
         bot_nice: CPU niceness of the bot processes (see `runner.run_bot_processes`).
-        shards: fleet shards of the private stack; None: `default_shards`.
+        shards: fleet shards of the private stack (on a 2-core machine a second shard
+            process costs more CPU than its shorter tick saves).
     """
     if bot_processes is None:
         bot_processes = default_bot_processes(sessions)
@@ -265,7 +261,6 @@ def run_teleop_benchmark(
         )
         return {"stack": url, "seconds": seconds, "task": task, **result}
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-teleop-") as tmp:
-        shards = default_shards(sessions) if shards is None else shards
         stack = PrivateStack(Path(tmp), robots=sessions, shards=shards)
         try:
             stack.start()

@@ -6,9 +6,9 @@ queue for everything else, drained by its own sender task, so one slow browser o
 skips its own states and never delays another client.
 
 Both Redis connections are asyncio protocols over RESP2 (`sim_fleet.resp`): the subscriber
-parses every complete reply in each read with hiredis, and commands go out on a ``CLIENT
-REPLY OFF`` connection, all that one pass of the event loop queued in one write. States are
-forwarded as the shard encoded them, never decoded here.
+parses every complete reply in each read with hiredis, and each command is written at once
+to a ``CLIENT REPLY OFF`` connection. States are forwarded as the shard encoded them, never
+decoded here.
 """
 
 from __future__ import annotations
@@ -116,15 +116,10 @@ class Hub:
         self._closing = False
         self._reconnects: set[asyncio.Task[None]] = set()
         self._last_error_log = 0.0
-        self.commands_dropped = 0
 
     async def start(self) -> None:
-        self._subscriber = await self._open(self._on_message, lambda: self._lost("subscriber"))
-        self._publisher = await self._open(
-            self._on_publisher_reply, lambda: self._lost("publisher")
-        )
-        assert self._publisher.transport is not None
-        self._publisher.transport.write(resp.command("CLIENT", "REPLY", "OFF"))
+        await self._connect("subscriber")
+        await self._connect("publisher")
 
     async def close(self) -> None:
         self._closing = True
@@ -135,12 +130,21 @@ class Hub:
                 proto.transport.close()
         self._release_confirmations()
 
-    async def _open(
-        self, on_reply: Callable[[Any], None], on_lost: Callable[[], None]
-    ) -> _RedisProtocol:
+    async def _connect(self, which: str) -> None:
+        """Open the subscriber (and resubscribe what is wanted) or the publisher."""
+        if which == "subscriber":
+            self._subscriber = await self._open(self._on_message, which)
+            if self._subscribed:
+                self._write_subscriber(resp.command("SUBSCRIBE", *self._subscribed))
+        else:
+            self._publisher = await self._open(self._on_publisher_reply, which)
+            assert self._publisher.transport is not None
+            self._publisher.transport.write(resp.command("CLIENT", "REPLY", "OFF"))
+
+    async def _open(self, on_reply: Callable[[Any], None], which: str) -> _RedisProtocol:
         loop = asyncio.get_running_loop()
         endpoint = self.endpoint
-        proto = _RedisProtocol(on_reply, on_lost)
+        proto = _RedisProtocol(on_reply, lambda: self._lost(which))
         if endpoint.path is not None:
             await loop.create_unix_connection(lambda: proto, endpoint.path)
         else:
@@ -175,18 +179,7 @@ class Hub:
         delay = 0.05
         while not self._closing:
             try:
-                if which == "subscriber":
-                    self._subscriber = await self._open(
-                        self._on_message, lambda: self._lost("subscriber")
-                    )
-                    if self._subscribed:
-                        self._write_subscriber(resp.command("SUBSCRIBE", *self._subscribed))
-                else:
-                    self._publisher = await self._open(
-                        self._on_publisher_reply, lambda: self._lost("publisher")
-                    )
-                    assert self._publisher.transport is not None
-                    self._publisher.transport.write(resp.command("CLIENT", "REPLY", "OFF"))
+                await self._connect(which)
                 return
             except OSError:
                 await asyncio.sleep(delay)
@@ -200,11 +193,11 @@ class Hub:
         Commands are latest-wins and the shard checks ownership, so no socket waits for
         Redis: a tutor's next message is read while the last one is in flight. Writing at
         once rather than batching to the end of the loop's pass saves a pass of latency
-        under load for one small write per command.
+        under load for one small write per command. While the publisher reconnects commands
+        are dropped, as a late one would be worthless.
         """
         publisher = self._publisher
         if publisher is None or publisher.transport is None:
-            self.commands_dropped += 1
             return
         publisher.transport.write(resp.publish(channel.encode(), payload))
 
