@@ -16,6 +16,11 @@ Each tick (``1 / control_hz`` of sim time, paced to wall time divided by ``speed
 5. record a frame for every robot in an episode and refresh the registry heartbeat once per
    second.
 
+Recording (frames, commands, events, images) only queues writes during the tick; they are
+encoded and written in the time left before the next tick (`sim_fleet.recording.deferred`),
+so a tick's own work is commands, physics, publishing and control. A shard with no time left
+writes them in the tick once a robot's queue is full, as if there were no queue.
+
 State goes out before control requests, detection and recording: a tutor's command → state
 latency is the wait for the next tick, the command phase and the physics of the robots
 stepped before it. A state's ``subtasks_done`` and ``success`` are therefore those of the
@@ -50,6 +55,7 @@ from sim_fleet.cameras import CameraRequestError, CameraRig, parse_request
 from sim_fleet.episode_stats import MotionTrace
 from sim_fleet.frames import RobotFrame
 from sim_fleet.recording import EpisodeRecorder, RecordedFile, recover_partials
+from sim_fleet.recording.deferred import DeferredRecorder
 from sim_fleet.resp import Endpoint, PubSubSocket
 from sim_fleet.resp import publish as resp_publish
 from sim_fleet.robot import teleop_mapping
@@ -70,6 +76,9 @@ PROGRESS_EVERY = 5
 # Every stream is read this often in ticks, for hints lost (a Redis reconnect) or never sent.
 CONTROL_SWEEP_EVERY = 10
 HEARTBEAT_PERIOD_S = 1.0
+# Queued recording writes stop this long before the next tick is due [s]; one write takes
+# tens of µs, closing a chunk about a millisecond.
+RECORDING_MARGIN_S = 0.001
 # Next to an episode file whose ``episode_finished`` Redis does not have yet.
 PENDING_EVENT_SUFFIX = ".event.json"
 OUTCOMES = ("success", "failure", "discard")
@@ -88,7 +97,7 @@ class RobotSlot:
     tutor_id: int | None = None
     mode: str = "teleop"
     episode_id: str | None = None
-    recorder: EpisodeRecorder | None = None
+    recorder: DeferredRecorder | None = None
     progress: TaskProgress | None = None
     last_seq: int = -1
     last_client_t: float = 0.0
@@ -155,8 +164,9 @@ class Shard:
         self.tick_ms: list[float] = []
         # Wall seconds spent in each phase of the tick, summed (what dominates the tick).
         self.phase_s = dict.fromkeys(
-            ("commands", "control", "physics", "recording", "publish"), 0.0
+            ("commands", "control", "physics", "recording", "publish", "recording_queued"), 0.0
         )
+        self._write_cursor = 0  # the robot whose queued writes go first after the next tick
         self._finisher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="finish")
         self._commands = PubSubSocket(
             Endpoint.from_client(client),
@@ -167,7 +177,7 @@ class Shard:
         self._writes: Any = None
         self._tick_thread = threading.get_ident()
         self._commands_to_record: list[
-            tuple[EpisodeRecorder, float, int, str | None, float, dict[str, Any]]
+            tuple[DeferredRecorder, float, int, str | None, float, dict[str, Any]]
         ] = []
         self._state_credit_per_tick = STATE_MIN_HZ / control_hz
         self._control_ids = {bus.control_stream(s.robot_id): ">" for s in self.slots}
@@ -265,11 +275,29 @@ class Shard:
             if len(self.tick_ms) > 10_000:
                 del self.tick_ms[:5_000]
             next_t += self.period_s / self.speed
+            self._write_queued(next_t - RECORDING_MARGIN_S)
             delay = next_t - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
             elif delay < -1.0:
                 next_t = time.perf_counter()  # far behind: drop the backlog, don't spiral
+
+    def _write_queued(self, deadline_s: float) -> None:
+        """Carry out queued recording writes until ``deadline_s`` (a ``perf_counter`` time):
+        the tick's spare time. Robots take turns; one cut off by the deadline goes first
+        next time."""
+        started = time.perf_counter()
+        slots, n = self.slots, len(self.slots)
+        first = self._write_cursor
+        for k in range(n):
+            recorder = slots[(first + k) % n].recorder
+            if recorder is None or not recorder.pending:
+                continue
+            recorder.run_until(deadline_s)
+            if recorder.pending:
+                self._write_cursor = (first + k) % n
+                break
+        self.phase_s["recording_queued"] += time.perf_counter() - started
 
     def step_once(self) -> None:
         clock = time.perf_counter
@@ -554,7 +582,7 @@ class Shard:
             "model_version": MODEL_VERSION,
             "code_version": _code_version(),
         }
-        slot.recorder = EpisodeRecorder.open(
+        recorder = EpisodeRecorder.open(
             self.episodes_dir,
             episode_id,
             metadata,
@@ -562,10 +590,12 @@ class Shard:
             self.world.object_names,
             started_at,
         )
+        slot.motion = MotionTrace()
+        # Writes wait for the tick's spare time (see `run`); the motion trace follows them.
+        slot.recorder = DeferredRecorder(recorder, slot.motion)
         slot.episode_id = episode_id
         slot.progress = TaskProgress(get_task(slot.task), self.world.object_names)
         slot.markers = []
-        slot.motion = MotionTrace()
         slot.episode_started_tick = self.tick
         slot.hand = [None, None]
         slot.last_seq = -1
@@ -616,6 +646,7 @@ class Shard:
             recorder.abort()
             self._emit("episode_finished", **fields, file_path=None)
             return
+        recorder.flush()  # here, on the tick's thread: the finisher only finishes the file
 
         def finish() -> None:
             try:
@@ -677,8 +708,6 @@ class Shard:
                 self._reset(slot, slot.task, self._new_seed())
                 continue
             slot.recorder.write_frame(frame)
-            if slot.motion is not None:
-                slot.motion.append(frame.t_s, frame.ee_pos, frame.gripper)
 
     def _update_progress(self, frames: list[RobotFrame], finite: np.ndarray) -> None:
         """Subtask and success checks, at 10 Hz: 0.1 s resolution for a fifth of the cost.

@@ -251,9 +251,8 @@ class EpisodeRecorder:
             ValueError: for an unknown kind.
         """
         self._check_open()
-        channel = self._events.get(kind)
-        if channel is None:
-            raise ValueError(f"unknown event kind {kind!r}; expected one of {list(self._events)}")
+        self.check_event_kind(kind)
+        channel = self._events[kind]
         log_time = self._start_ns + round(t_s * 1e9)
         body = orjson.dumps({"t_s": t_s, "kind": kind, "data": data}, option=_NUMPY)
         self._writer.add_message(channel, log_time, body, log_time)
@@ -270,6 +269,11 @@ class EpisodeRecorder:
         if kind == "outcome":
             self._outcome = str(data.get("outcome", "")) or None
         self._after_write(log_time)
+
+    def check_event_kind(self, kind: str) -> None:
+        """Raises ValueError unless ``kind`` is an event kind `write_event` records."""
+        if kind not in self._events:
+            raise ValueError(f"unknown event kind {kind!r}; expected one of {list(self._events)}")
 
     def write_image(self, t_s: float, camera_name: str, image: bytes, format: str) -> None:
         """Records a compressed camera frame (``format`` jpeg, png, webp or avif).

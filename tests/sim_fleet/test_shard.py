@@ -244,6 +244,28 @@ def test_finished_episodes_carry_the_motion_stats_of_their_file(
         assert finished["motion"][name] == pytest.approx(value, rel=1e-3, abs=tolerance), name
 
 
+def test_recording_waits_for_spare_time_and_loses_no_frame(
+    shard: Shard, redis_client: redis.Redis, tmp_path: Path
+) -> None:
+    rid = "s00-r000"
+    _start(redis_client, shard, rid)
+    recorder = shard.by_id[rid].recorder
+    assert recorder is not None
+    for _ in range(150):
+        shard.step_once()  # back to back: no spare time, the queue fills to its bound
+    assert recorder.pending == recorder.max_pending
+    shard.run(max_ticks=shard.tick + 10)  # paced ticks leave time to write the queue
+    assert recorder.pending == 0
+    assert shard.phase_s["recording_queued"] > 0
+    _control(redis_client, rid, "stop_episode", outcome="success")
+    _ticks(shard, 1)
+    shard._finisher.submit(lambda: None).result()
+    finished = _events(redis_client)[-1][1]
+    episode = read_episode(tmp_path / finished["file_path"])
+    assert len(episode.t_s) == finished["frame_count"] == 161
+    assert np.allclose(np.diff(episode.t_s), shard.period_s), "no tick is missing"
+
+
 def test_commands_flow_again_after_redis_drops_the_subscription(
     shard: Shard, redis_client: redis.Redis
 ) -> None:
