@@ -47,6 +47,7 @@ def api(
     import uvicorn
 
     from backend.app import create_app
+    from sim_fleet.collector import freeze_long_lived
 
     try:
         settings = load_settings()
@@ -56,8 +57,10 @@ def api(
         check_database(settings)
     except PreflightError as exc:
         _fail(exc)
+    application = create_app(settings)
+    freeze_long_lived()
     uvicorn.run(
-        create_app(settings),
+        application,
         host=bind_host,
         port=bind_port,
         log_level="warning",
@@ -201,6 +204,10 @@ def bot(
     if auth not in ("password", "token"):
         typer.echo(f"error: --auth {auth!r}; expected 'password' or 'token'", err=True)
         raise typer.Exit(2)
+    if processes == 1:
+        from sim_fleet.collector import freeze_long_lived
+
+        freeze_long_lived()  # the bots run in this process
     summary = run_bot_tutors(
         settings.database_url,
         settings.secret_key,

@@ -14,7 +14,8 @@ import numpy as np
 import redis
 
 from sim_fleet import bus
-from sim_fleet.shard import Shard, tune_collector_for_ticks
+from sim_fleet.collector import freeze_long_lived
+from sim_fleet.shard import Shard
 
 COMMAND_HZ = 30.0
 
@@ -87,7 +88,7 @@ def _measure(
     feeder.start()
     ready.set()
     time.sleep(0.2)
-    tune_collector_for_ticks()  # as `dfactory fleet` does
+    freeze_long_lived()  # as `dfactory fleet` does
     shard.tick_ms.clear()
     shard.phase_s = dict.fromkeys(shard.phase_s, 0.0)
     ticks = round(seconds / shard.period_s)

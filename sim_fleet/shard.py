@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime
-import gc
 import logging
 import os
 import signal
@@ -52,6 +51,7 @@ import redis
 
 from sim_fleet import bus
 from sim_fleet.cameras import CameraRequestError, CameraRig, parse_request
+from sim_fleet.collector import freeze_long_lived
 from sim_fleet.episode_stats import MotionTrace
 from sim_fleet.frames import RobotFrame
 from sim_fleet.recording import EpisodeRecorder, RecordedFile, recover_partials
@@ -732,18 +732,22 @@ class Shard:
     def _states_due(self) -> list[int]:
         """Indexes of the robots whose state goes out this tick (see the module docstring)."""
         publish_idle = self.tick % IDLE_PUBLISH_EVERY == 0
-        due = []
+        fresh, owed = [], []
         for slot in self.slots:
             if slot.driven():
                 slot.state_credit += self._state_credit_per_tick
-                if not slot.fresh_command and slot.state_credit < 1.0:
+                if slot.fresh_command:
+                    fresh.append(slot.index)
+                elif slot.state_credit >= 1.0:
+                    owed.append(slot.index)
+                else:
                     continue
                 slot.state_credit = max(0.0, slot.state_credit - 1.0)
                 slot.fresh_command = False
-            elif not publish_idle:
-                continue
-            due.append(slot.index)
-        return due
+            elif publish_idle:
+                owed.append(slot.index)
+        # A new command's state is what a tutor waits for: those robots are stepped first.
+        return fresh + owed
 
     def _step_and_publish(self, started: float) -> float:
         """Step the physics in groups, robots with a state due first, and publish each
@@ -950,15 +954,6 @@ def _code_version() -> str:
     return __version__
 
 
-def tune_collector_for_ticks() -> None:
-    """Process-wide: keep the long-lived model and buffers out of the cyclic collector and
-    collect less often, so collections don't land as tick spikes (p99 22 → 20 ms at 100
-    robots). For shard processes only, not for a process that hosts other work."""
-    gc.collect()
-    gc.freeze()
-    gc.set_threshold(50_000, 20, 100)
-
-
 def run_shard(settings: Any, *, n_robots: int, shard: int, speed: float = 1.0) -> int:
     """Entry point of ``dfactory fleet``: run until SIGTERM/SIGINT; returns the exit status."""
     logging.basicConfig(level=logging.WARNING)
@@ -978,7 +973,7 @@ def run_shard(settings: Any, *, n_robots: int, shard: int, speed: float = 1.0) -
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     instance.start()
-    tune_collector_for_ticks()
+    freeze_long_lived()
     try:
         instance.run()
     finally:

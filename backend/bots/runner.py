@@ -25,6 +25,7 @@ import numpy as np
 from backend.bots import accounts
 from backend.bots.client import BotClient, BotReport, Credentials
 from backend.bots.style import sample_style
+from sim_fleet.collector import freeze_long_lived
 
 AuthMode = Literal["password", "token"]
 REGISTRY_CONCURRENCY = 4
@@ -150,15 +151,27 @@ def _run_share(
     task: str,
     options: dict[str, Any],
 ) -> tuple[list[BotReport], float]:
-    """One worker process's bots; returns their reports and the process' CPU time in [s]."""
-    nice = int(options.pop("nice", 0))
-    if nice:
-        os.nice(nice)
+    """One share of the bots; returns their reports and the process' CPU time in [s]."""
     cpu_before = time.process_time()
     reports = _event_loop_runner()(
         run_bots(base_url, credentials, task, indices=indices, **options)
     )
     return reports, time.process_time() - cpu_before
+
+
+def _run_share_in_worker(
+    base_url: str,
+    credentials: Sequence[Credentials],
+    indices: Sequence[int],
+    task: str,
+    options: dict[str, Any],
+    nice: int,
+) -> tuple[list[BotReport], float]:
+    """`_run_share` in a worker process of its own, at `nice`, its collector quietened."""
+    if nice:
+        os.nice(nice)
+    freeze_long_lived()
+    return _run_share(base_url, credentials, indices, task, options)
 
 
 def run_bot_processes(
@@ -177,14 +190,21 @@ def run_bot_processes(
     """
     if processes <= 1 or len(credentials) <= 1:
         return _run_share(base_url, credentials, range(len(credentials)), task, options)
-    options = {**options, "nice": nice}
     shares = [list(range(p, len(credentials), processes)) for p in range(processes)]
     shares = [share for share in shares if share]
     # Spawned, not forked: the parent may hold threads and connections of its own.
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=len(shares), mp_context=context) as pool:
         futures = [
-            pool.submit(_run_share, base_url, [credentials[k] for k in share], share, task, options)
+            pool.submit(
+                _run_share_in_worker,
+                base_url,
+                [credentials[k] for k in share],
+                share,
+                task,
+                options,
+                nice,
+            )
             for share in shares
         ]
         results = [future.result() for future in futures]
