@@ -5,6 +5,7 @@ from __future__ import annotations
 import getpass
 import json
 import os
+import sys
 from collections.abc import Callable
 from typing import Annotated
 
@@ -59,6 +60,9 @@ def api(
         _fail(exc)
     application = create_app(settings)
     freeze_long_lived()
+    # The event consumer thread writes episodes with the ORM; handing the GIL back to the
+    # event loop after 1 ms instead of 5 keeps those writes from stalling every socket.
+    sys.setswitchinterval(0.001)
     uvicorn.run(
         application,
         host=bind_host,

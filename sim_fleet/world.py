@@ -190,8 +190,7 @@ class World:
         self._ctrl[i, self._gripper_act] = self._gripper_ctrl(np.ones(2))
         d.ctrl[:] = self._ctrl[i]
         mujoco.mj_forward(m, d)
-        self._read_robot(i)
-        self._finish_read()
+        self._refresh_robot(i)
         self.controller.reset_robot(i, home, self._ee_pos[i], self._ee_quat[i], np.ones(2))
         return self.frame(i)
 
@@ -223,8 +222,7 @@ class World:
         self._write_object_pose(d, name, pos, _UP if quat is None else quat)
         # Refresh the position stage so the next tick starts from the new pose.
         mujoco.mj_step1(self.model, d)
-        self._read_robot(i)
-        self._finish_read()
+        self._refresh_robot(i)
 
     # ------------------------------------------------------------------ commands
 
@@ -302,10 +300,7 @@ class World:
                 self._read_robot(i)
                 self._finish_quat(i)
             rows = list(group)
-            fingers = self._qpos[rows][:, self._finger_qadr]
-            self._gripper_open[rows] = np.clip(
-                fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0
-            )
+            self._gripper_open[rows] = self._gripper_opening(self._qpos[rows])
             yield group
 
     @staticmethod
@@ -326,11 +321,16 @@ class World:
         self._xaxis[i] = v.xaxis
         self._xanchor[i] = v.xanchor
 
-    def _finish_read(self) -> None:
-        """Derive batched quantities (orientations, gripper openings) after reading robots."""
-        self._ee_quat[:] = ik.mat_to_quat(self._ee_mat.reshape(-1, 2, 3, 3))
-        fingers = self._qpos[:, self._finger_qadr]
-        self._gripper_open[:] = np.clip(fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0)
+    def _refresh_robot(self, i: int) -> None:
+        """Robot i's batch entries after a change outside the tick (reset, teleport)."""
+        self._read_robot(i)
+        self._finish_quat(i)
+        self._gripper_open[i] = self._gripper_opening(self._qpos[i : i + 1])[0]
+
+    def _gripper_opening(self, qpos: np.ndarray) -> np.ndarray:
+        """(n, 2) gripper openings in [0, 1] from (n, nq) joint positions."""
+        fingers = qpos[:, self._finger_qadr]
+        return np.clip(fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0)  # type: ignore[no-any-return]
 
     def _finish_quat(self, i: int) -> None:
         """Robot i's end-effector quaternions from their matrices, with MuJoCo's C
