@@ -46,12 +46,36 @@ def _command_stream(redis_url: str, robot_ids: list[str], seconds: float, ready:
         time.sleep(max(0.0, start + seq / COMMAND_HZ - time.perf_counter()))
 
 
+def machine_probe_us(seconds: float = 0.3) -> float:
+    """How fast this machine is right now: the median wall time in [µs] of one physics step
+    of an idle Sonny, over blocks of 200 steps for about ``seconds`` [s].
+
+    Shared VMs drift in speed; a probe before and after a run tells whether two runs met
+    the same machine.
+    """
+    import mujoco
+
+    from sim_fleet.robot import model
+
+    m = model.build_model()
+    d = mujoco.MjData(m)
+    blocks: list[float] = []
+    deadline = time.perf_counter() + seconds
+    while time.perf_counter() < deadline or len(blocks) < 3:
+        started = time.perf_counter()
+        for _ in range(200):
+            mujoco.mj_step(m, d)
+        blocks.append((time.perf_counter() - started) / 200 * 1e6)
+    return round(float(np.median(blocks)), 2)
+
+
 def run_fleet_benchmark(
     robots: int, seconds: float, task: str = "pick_place", redis_url: str | None = None
 ) -> dict[str, Any]:
     """Run the benchmark; starts a private Redis unless ``redis_url`` is given."""
     from backend.kit.redis import free_port, start_redis_server
 
+    probe_before = machine_probe_us()
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-") as tmp:
         server = None
         if redis_url is None:
@@ -59,11 +83,12 @@ def run_fleet_benchmark(
             server = start_redis_server(port, Path(tmp) / "redis")
             redis_url = f"redis://127.0.0.1:{port}/0"
         try:
-            return _measure(robots, seconds, task, redis_url, Path(tmp) / "episodes")
+            result = _measure(robots, seconds, task, redis_url, Path(tmp) / "episodes")
         finally:
             if server is not None:
                 server.terminate()
                 server.wait()
+    return {**result, "machine_probe_us": [probe_before, machine_probe_us()]}
 
 
 def _measure(

@@ -33,6 +33,7 @@ import httpx
 import numpy as np
 
 from backend.bots import accounts, runner
+from sim_fleet.bench import machine_probe_us
 
 STOP_GRACE_S = 15.0
 HEALTH_TIMEOUT_S = 120.0
@@ -260,6 +261,7 @@ def run_teleop_benchmark(
             nice=bot_nice,
         )
         return {"stack": url, "seconds": seconds, "task": task, **result}
+    probe_before = machine_probe_us()
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-teleop-") as tmp:
         stack = PrivateStack(Path(tmp), robots=sessions, shards=shards)
         try:
@@ -313,4 +315,5 @@ def run_teleop_benchmark(
         "cpu_count": os.cpu_count(),
         **result,
         **cpu,
+        "machine_probe_us": [probe_before, machine_probe_us()],
     }
