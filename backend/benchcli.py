@@ -90,6 +90,26 @@ def bench_teleop(
     typer.echo(json.dumps(result))
 
 
+@bench_app.command("queue")
+def bench_queue(
+    robots: Annotated[int, typer.Option(help="robots; twice as many tutors queue", min=1)] = 20,
+    handoffs: Annotated[int, typer.Option(help="robot handoffs to measure", min=1)] = 200,
+    hold_min_s: Annotated[float, typer.Option(help="shortest hold of a robot [s]", min=0)] = 1.0,
+    hold_max_s: Annotated[float, typer.Option(help="longest hold of a robot [s]", min=0)] = 3.0,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Robot released → the next tutor's `assigned` message, over real sockets."""
+    from backend.queue.bench import run_queue_benchmark
+
+    if hold_max_s < hold_min_s:
+        typer.echo(f"error: --hold-max-s {hold_max_s} is below --hold-min-s {hold_min_s}", err=True)
+        raise typer.Exit(2)
+    result = run_queue_benchmark(robots, handoffs, hold_s=(hold_min_s, hold_max_s))
+    typer.echo(json.dumps(result))
+
+
 @bench_app.command("viewer")
 def bench_viewer(
     clients: Annotated[int, typer.Option(help="concurrent 3D views", min=1)] = 20,
