@@ -96,13 +96,19 @@ def bench_queue(
     handoffs: Annotated[int, typer.Option(help="robot handoffs to measure", min=1)] = 200,
     hold_min_s: Annotated[float, typer.Option(help="shortest hold of a robot [s]", min=0)] = 1.0,
     hold_max_s: Annotated[float, typer.Option(help="longest hold of a robot [s]", min=0)] = 3.0,
+    shift_start: Annotated[
+        bool, typer.Option("--shift-start", help="one tutor per robot, all joining at once")
+    ] = False,
     json_output: Annotated[
         bool, typer.Option("--json", help="print JSON (the only format)")
     ] = True,
 ) -> None:
     """Robot released → the next tutor's `assigned` message, over real sockets."""
-    from backend.queue.bench import run_queue_benchmark
+    from backend.queue.bench import run_queue_benchmark, run_shift_start_benchmark
 
+    if shift_start:
+        typer.echo(json.dumps(run_shift_start_benchmark(robots)))
+        return
     if hold_max_s < hold_min_s:
         typer.echo(f"error: --hold-max-s {hold_max_s} is below --hold-min-s {hold_min_s}", err=True)
         raise typer.Exit(2)

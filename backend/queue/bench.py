@@ -7,6 +7,9 @@ at the back. A handoff's delay runs from the holder's ``release`` to the ``assig
 of the tutor who gets that robot next: the API ends the session, the shard makes the robot
 idle and announces it free, the matcher assigns it and the tutor's socket carries the news.
 Both times are read on this process's clock.
+
+With ``--shift-start`` one tutor per robot joins at the same moment instead, every robot
+free, and the benchmark reports each tutor's join → ``assigned``.
 """
 
 from __future__ import annotations
@@ -114,6 +117,53 @@ async def _run(
             handoffs.errors.append(f"{type(exc).__name__}: {exc}")
 
 
+async def _join_at_once(url: str, tokens: list[str]) -> list[float]:
+    """Every tutor joins at the same moment; returns each one's join → assigned in [ms]."""
+    ws_url = "ws" + url.removeprefix("http") + "/api/teleop/ws"
+    go = asyncio.Event()
+    delays: list[float] = []
+
+    async def tutor(token: str) -> None:
+        headers = {"Authorization": f"Bearer {token}"}
+        async with connect(ws_url, additional_headers=headers, compression=None, proxy=None) as ws:
+            await go.wait()
+            sent = time.monotonic()
+            await ws.send('{"type":"join"}')
+            while orjson.loads(await ws.recv()).get("type") != "assigned":
+                pass
+            delays.append((time.monotonic() - sent) * 1000.0)
+
+    tasks = [asyncio.create_task(tutor(token)) for token in tokens]
+    await asyncio.sleep(1.0)  # every socket open and idle
+    go.set()
+    await asyncio.gather(*tasks)
+    return delays
+
+
+def run_shift_start_benchmark(robots: int) -> dict[str, Any]:
+    """`robots` tutors join at once with every robot free: the first minute of a shift."""
+    probe_before = machine_probe_us()
+    with tempfile.TemporaryDirectory(prefix="dfactory-bench-queue-") as tmp:
+        stack = PrivateStack(Path(tmp), robots=robots)
+        try:
+            stack.start()
+            stack.wait_until_ready()
+            names = accounts.ensure_bot_users(stack.database_url, stack.secret_key, robots)
+            tokens = [c.token for c in accounts.mint_tokens(stack.database_url, names)]
+            delays = np.asarray(asyncio.run(_join_at_once(stack.url, [t for t in tokens if t])))
+        finally:
+            stack.stop()
+    return {
+        "mode": "shift_start",
+        "robots": robots,
+        "tutors": robots,
+        "assigned": int(delays.size),
+        "join_to_assigned_p50_ms": round(float(np.percentile(delays, 50)), 2),
+        "join_to_assigned_max_ms": round(float(delays.max()), 2),
+        "machine_probe_us": [probe_before, machine_probe_us()],
+    }
+
+
 def run_queue_benchmark(
     robots: int,
     handoffs: int,
@@ -138,6 +188,7 @@ def run_queue_benchmark(
             stack.stop()
     delays = np.asarray(measured.delays_ms or [float("nan")])
     return {
+        "mode": "handoffs",
         "robots": robots,
         "tutors": 2 * robots,
         "hold_s": list(hold_s),

@@ -35,3 +35,19 @@ def test_bench_queue_refuses_a_hold_range_that_ends_before_it_starts() -> None:
         timeout=60,
     )
     assert result.returncode == 2 and "--hold-max-s" in result.stderr
+
+
+def test_bench_queue_shift_start_assigns_every_tutor() -> None:
+    result = subprocess.run(
+        [
+            *(sys.executable, "-m", "backend.cli", "bench", "queue"),
+            *("--robots", "2", "--shift-start"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        check=True,
+    )
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    assert report["mode"] == "shift_start" and report["assigned"] == report["tutors"] == 2
+    assert 0 < report["join_to_assigned_p50_ms"] <= report["join_to_assigned_max_ms"]
