@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import subprocess
 import time
-from pathlib import Path
 
 import httpx
 import pytest
@@ -20,15 +19,9 @@ GRACE_S = 1.5
 
 
 @pytest.fixture()
-def settings(database_url: str, redis_url: str, tmp_path: Path) -> Settings:
+def settings(settings: Settings) -> Settings:
     """The suite's settings with a short reconnect grace period."""
-    return Settings(
-        environment="test",
-        database_url=database_url,
-        redis_url=redis_url,
-        storage_dir=tmp_path / "storage",
-        queue_grace_s=GRACE_S,
-    )
+    return settings.model_copy(update={"queue_grace_s": GRACE_S})
 
 
 def _token(db: Session, *roles: str) -> str:
