@@ -242,14 +242,12 @@ def run_teleop_benchmark(
     """
     if bot_processes is None:
         bot_processes = default_bot_processes(sessions)
-    if url is not None:
-        from backend.preflight import load_settings
 
-        settings = load_settings()
-        result = runner.run_bot_tutors(
-            settings.database_url,
-            settings.secret_key,
-            url,
+    def drive(database_url: str, secret_key: str, base_url: str) -> dict[str, Any]:
+        return runner.run_bot_tutors(
+            database_url,
+            secret_key,
+            base_url,
             count=sessions,
             task=task,
             episodes=None,
@@ -260,6 +258,12 @@ def run_teleop_benchmark(
             processes=bot_processes,
             nice=bot_nice,
         )
+
+    if url is not None:
+        from backend.preflight import load_settings
+
+        settings = load_settings()
+        result = drive(settings.database_url, settings.secret_key, url)
         return {"stack": url, "seconds": seconds, "task": task, **result}
     probe_before = machine_probe_us()
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-teleop-") as tmp:
@@ -273,20 +277,7 @@ def run_teleop_benchmark(
             machine_before = machine_busy_s()
             wall_before = time.monotonic()
             with ShardTimingSampler(stack.redis_url) as sampler:
-                result = runner.run_bot_tutors(
-                    stack.database_url,
-                    stack.secret_key,
-                    stack.url,
-                    count=sessions,
-                    task=task,
-                    episodes=None,
-                    duration_s=seconds,
-                    seed=seed,
-                    auth="token",
-                    command_hz=command_hz,
-                    processes=bot_processes,
-                    nice=bot_nice,
-                )
+                result = drive(stack.database_url, stack.secret_key, stack.url)
             wall = time.monotonic() - wall_before
             used = {
                 name: (cpu_seconds(p.pid) - cpu_before[name]) / wall

@@ -55,12 +55,17 @@ class _Handoffs:
                 self.done.set()
 
 
+def _socket(url: str, token: str) -> Any:
+    """A tutor's teleop WebSocket on the API at `url`, authenticated with an API token."""
+    ws_url = "ws" + url.removeprefix("http") + "/api/teleop/ws"
+    headers = {"Authorization": f"Bearer {token}"}
+    return connect(ws_url, additional_headers=headers, compression=None, proxy=None)
+
+
 async def _tutor(
     url: str, token: str, handoffs: _Handoffs, rng: random.Random, hold_s: tuple[float, float]
 ) -> None:
-    ws_url = "ws" + url.removeprefix("http") + "/api/teleop/ws"
-    headers = {"Authorization": f"Bearer {token}"}
-    async with connect(ws_url, additional_headers=headers, compression=None, proxy=None) as ws:
+    async with _socket(url, token) as ws:
         while not handoffs.done.is_set():
             await ws.send('{"type":"join"}')
             assigned = await _next(ws, handoffs, "assigned")
@@ -119,13 +124,11 @@ async def _run(
 
 async def _join_at_once(url: str, tokens: list[str]) -> list[float]:
     """Every tutor joins at the same moment; returns each one's join → assigned in [ms]."""
-    ws_url = "ws" + url.removeprefix("http") + "/api/teleop/ws"
     go = asyncio.Event()
     delays: list[float] = []
 
     async def tutor(token: str) -> None:
-        headers = {"Authorization": f"Bearer {token}"}
-        async with connect(ws_url, additional_headers=headers, compression=None, proxy=None) as ws:
+        async with _socket(url, token) as ws:
             await go.wait()
             sent = time.monotonic()
             await ws.send('{"type":"join"}')
