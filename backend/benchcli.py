@@ -15,6 +15,7 @@ def bench_fleet(
     robots: Annotated[int, typer.Option(help="robots in the shard")] = 100,
     seconds: Annotated[float, typer.Option(help="measured wall seconds")] = 30.0,
     task: Annotated[str, typer.Option(help="task every robot runs")] = "pick_place",
+    control_hz: Annotated[float, typer.Option(help="the shard's control rate in Hz")] = 100.0,
     json_output: Annotated[
         bool, typer.Option("--json", help="print JSON (the only format)")
     ] = True,
@@ -22,7 +23,7 @@ def bench_fleet(
     """One shard, every robot recording an episode under a scripted command stream."""
     from sim_fleet.bench import run_fleet_benchmark
 
-    typer.echo(json.dumps(run_fleet_benchmark(robots, seconds, task)))
+    typer.echo(json.dumps(run_fleet_benchmark(robots, seconds, task, control_hz=control_hz)))
 
 
 @bench_app.command("vn")
@@ -65,7 +66,16 @@ def bench_teleop(
         int | None,
         typer.Option(help="processes running the bots (default: one per core, at most 4)", min=1),
     ] = None,
-    shards: Annotated[int, typer.Option(help="fleet shards of the private stack", min=1)] = 1,
+    shards: Annotated[
+        int | None,
+        typer.Option(
+            help="fleet shards of the private stack (default: one per core, at most 4)", min=1
+        ),
+    ] = None,
+    control_hz: Annotated[
+        float | None,
+        typer.Option(help="control rate of the private fleet in Hz (default: the settings')"),
+    ] = None,
     bot_nice: Annotated[
         int,
         typer.Option(help="CPU niceness of the bot processes (0 to 19)", min=0, max=19),
@@ -86,6 +96,7 @@ def bench_teleop(
         bot_processes=bot_processes,
         bot_nice=bot_nice,
         shards=shards,
+        control_hz=control_hz,
     )
     typer.echo(json.dumps(result))
 

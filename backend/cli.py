@@ -108,6 +108,9 @@ def fleet(
     robots: Annotated[int | None, typer.Option(help="robots in this shard")] = None,
     shard: Annotated[int, typer.Option(help="shard number, unique across the fleet")] = 0,
     speed: Annotated[float, typer.Option(help="sim seconds per wall second")] = 1.0,
+    control_hz: Annotated[
+        float | None, typer.Option(help="control rate in Hz (default: the settings' 100)")
+    ] = None,
 ) -> None:
     """Run one fleet shard: K simulated robots stepped on a fixed clock."""
     from sim_fleet.shard import run_shard
@@ -118,7 +121,9 @@ def fleet(
     except PreflightError as exc:
         _fail(exc)
     n_robots = settings.fleet_robots if robots is None else robots
-    raise typer.Exit(run_shard(settings, n_robots=n_robots, shard=shard, speed=speed))
+    raise typer.Exit(
+        run_shard(settings, n_robots=n_robots, shard=shard, speed=speed, control_hz=control_hz)
+    )
 
 
 @app.command("fleet-check")

@@ -45,8 +45,14 @@ class Settings(BaseSettings):
     login_attempts_per_minute: int = Field(default=10, ge=1)
     cookie_secure: bool = False
     heartbeat_timeout_s: float = Field(default=3.0, gt=0)
+    fleet_control_hz: float = Field(
+        default=100.0,
+        gt=0,
+        description="shard control rate in Hz (100 or 50: whole 10 ms physics steps); "
+        "frames are recorded at 50 Hz either way",
+    )
     fleet_render_budget_ms: float = Field(
-        default=4.0, ge=0, description="camera rendering per shard tick, wall milliseconds"
+        default=4.0, ge=0, description="camera rendering per recorded frame (50 Hz), wall ms"
     )
     worker_priority: int = Field(
         default=10, ge=0, le=19, description="CPU niceness of job workers (batch work yields)"

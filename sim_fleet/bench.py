@@ -15,7 +15,7 @@ import redis
 
 from sim_fleet import bus
 from sim_fleet.collector import freeze_long_lived
-from sim_fleet.shard import Shard
+from sim_fleet.shard import DEFAULT_CONTROL_HZ, Shard
 
 COMMAND_HZ = 30.0
 
@@ -70,7 +70,11 @@ def machine_probe_us(seconds: float = 0.3) -> float:
 
 
 def run_fleet_benchmark(
-    robots: int, seconds: float, task: str = "pick_place", redis_url: str | None = None
+    robots: int,
+    seconds: float,
+    task: str = "pick_place",
+    redis_url: str | None = None,
+    control_hz: float = DEFAULT_CONTROL_HZ,
 ) -> dict[str, Any]:
     """Run the benchmark; starts a private Redis unless ``redis_url`` is given."""
     from backend.kit.redis import free_port, start_redis_server
@@ -83,7 +87,7 @@ def run_fleet_benchmark(
             server = start_redis_server(port, Path(tmp) / "redis")
             redis_url = f"redis://127.0.0.1:{port}/0"
         try:
-            result = _measure(robots, seconds, task, redis_url, Path(tmp) / "episodes")
+            result = _measure(robots, seconds, task, redis_url, Path(tmp) / "episodes", control_hz)
         finally:
             if server is not None:
                 server.terminate()
@@ -92,10 +96,10 @@ def run_fleet_benchmark(
 
 
 def _measure(
-    robots: int, seconds: float, task: str, redis_url: str, episodes: Path
+    robots: int, seconds: float, task: str, redis_url: str, episodes: Path, control_hz: float
 ) -> dict[str, Any]:
     client = redis.Redis.from_url(redis_url)
-    shard = Shard(client, shard=90, n_robots=robots, episodes_dir=episodes)
+    shard = Shard(client, shard=90, n_robots=robots, episodes_dir=episodes, control_hz=control_hz)
     shard.start()
     for slot in shard.slots:
         session = f"bench-{slot.robot_id}"

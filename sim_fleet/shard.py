@@ -1,20 +1,26 @@
 """A fleet shard: one process that owns K robots and steps them on a fixed clock.
 
-Each tick (``1 / control_hz`` of sim time, paced to wall time divided by ``speed``):
+Each tick (``1 / control_hz`` of sim time, 10 ms by default, paced to wall time divided by
+``speed``):
 
 1. drain the latest teleop/policy command per robot from pub/sub (latest wins) and apply it;
 2. step the physics of every robot and publish states as it goes: the robots whose state is
    due this tick are stepped first, ``STATE_GROUP`` at a time, each group's states published
    as soon as it is stepped (`World.step_in_groups`). A driven robot's state is due on every
    tick that applied a new command, otherwise often enough for ``STATE_MIN_HZ``; an idle
-   robot's every 10th tick;
-3. record the applied commands; detect subtasks and success (10 Hz, a fifth of the robots
-   each tick);
+   robot's at ``IDLE_STATE_HZ``;
+3. record the applied commands; on a frame tick (``RECORD_HZ``), detect subtasks and success
+   (10 Hz, a fifth of the robots each frame tick);
 4. read reliable control requests (assign, start/stop episode, …) from the streams of the
-   robots hinted since the last tick, and of every robot each ``CONTROL_SWEEP_EVERY`` ticks;
+   robots hinted since the last tick, and of every robot at ``CONTROL_SWEEP_HZ``;
    acknowledge each after its effect is applied;
-5. record a frame for every robot in an episode and refresh the registry heartbeat once per
-   second.
+5. on a frame tick, record a frame for every robot in an episode; refresh the registry
+   heartbeat once per second.
+
+The control rate sets how long a new command waits for the tick that applies it (up to one
+period) and how much of the physics runs before its state goes out; frames are recorded at
+``RECORD_HZ`` whatever the control rate, so a faster control loop costs only its per-tick
+work (IK, reading the robots back), not more recording.
 
 Recording (frames, commands, events, images) only queues writes during the tick; they are
 encoded and written in the time left before the next tick (`sim_fleet.recording.deferred`),
@@ -35,6 +41,7 @@ from __future__ import annotations
 import contextlib
 import datetime
 import logging
+import math
 import os
 import signal
 import threading
@@ -67,14 +74,20 @@ from sim_fleet.world import World
 log = logging.getLogger("dfactory.fleet")
 
 MODEL_VERSION = "sonny-1"
-IDLE_PUBLISH_EVERY = 10
+# A 10 ms tick (one physics step): a command waits at most 10 ms for the tick that applies it.
+DEFAULT_CONTROL_HZ = 100.0
+# Rate of recorded frames, subtask detection and camera rendering [Hz], whatever the control rate.
+RECORD_HZ = 50.0
+# State rate of a robot nobody drives [Hz].
+IDLE_STATE_HZ = 5.0
 # Least state rate of a driven robot in [Hz]; ticks that apply a new command publish anyway.
 STATE_MIN_HZ = 30.0
 # Robots stepped between two publishes: smaller groups publish sooner, each costs one write.
 STATE_GROUP = 20
+# Subtask detection covers a robot every this many frame ticks (10 Hz at RECORD_HZ).
 PROGRESS_EVERY = 5
-# Every stream is read this often in ticks, for hints lost (a Redis reconnect) or never sent.
-CONTROL_SWEEP_EVERY = 10
+# Every stream is read at this rate [Hz], for hints lost (a Redis reconnect) or never sent.
+CONTROL_SWEEP_HZ = 5.0
 HEARTBEAT_PERIOD_S = 1.0
 # Queued recording writes stop this long before the next tick is due [s]; one write takes
 # tens of µs, closing a chunk about a millisecond.
@@ -121,6 +134,20 @@ class RobotSlot:
         return self.state in ("teleop", "policy", "hold")
 
 
+def tick_phase(shard: int) -> float:
+    """Where in the tick period shard number ``shard`` ticks, as a fraction in [0, 1).
+
+    The van der Corput sequence in base 2 (0, 1/2, 1/4, 3/4, 1/8, ...): however many shards
+    share a host, their ticks are spread over the period as evenly as their count allows.
+    """
+    phase, weight, n = 0.0, 0.5, shard
+    while n:
+        phase += weight * (n & 1)
+        n >>= 1
+        weight /= 2
+    return phase
+
+
 def _pose(pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
     return teleop_mapping.pose_matrix(np.asarray(pos, float), np.asarray(quat, float))
 
@@ -133,9 +160,9 @@ class Shard:
         shard: shard number, unique across the fleet.
         n_robots: robots K.
         episodes_dir: where episode files are written.
-        control_hz: control rate in [Hz].
+        control_hz: control rate in [Hz]; its period must be a whole number of physics steps.
         speed: sim seconds per wall second (> 1 runs faster than real time).
-        render_budget_ms: wall time per tick for camera rendering in [ms].
+        render_budget_ms: wall time per frame tick for camera rendering in [ms].
     """
 
     def __init__(
@@ -145,7 +172,7 @@ class Shard:
         shard: int,
         n_robots: int,
         episodes_dir: Path,
-        control_hz: float = 50.0,
+        control_hz: float = DEFAULT_CONTROL_HZ,
         speed: float = 1.0,
         render_budget_ms: float = 4.0,
     ) -> None:
@@ -180,6 +207,10 @@ class Shard:
             tuple[DeferredRecorder, float, int, str | None, float, dict[str, Any]]
         ] = []
         self._state_credit_per_tick = STATE_MIN_HZ / control_hz
+        # Rates in ticks: a frame every `record_every` ticks, and so on.
+        self.record_every = max(1, round(control_hz / RECORD_HZ))
+        self.idle_state_every = max(1, round(control_hz / IDLE_STATE_HZ))
+        self.control_sweep_every = max(1, round(control_hz / CONTROL_SWEEP_HZ))
         self._control_ids = {bus.control_stream(s.robot_id): ">" for s in self.slots}
         self._last_heartbeat = 0.0
         self._state_publisher: Any = _reply_off_connection(client)
@@ -260,8 +291,10 @@ class Shard:
     def run(self, max_ticks: int | None = None) -> None:
         """Tick until stopped, paced to wall time. While Redis is unreachable the robots keep
         stepping and recording; what needed Redis in those ticks is retried or dropped."""
-        next_t = time.perf_counter()
+        next_t = self._first_tick_time()
         while not self.stop_requested and (max_ticks is None or self.tick < max_ticks):
+            if (wait := next_t - time.perf_counter()) > 0:
+                time.sleep(wait)
             started = time.perf_counter()
             self._late_ms.append((started - next_t) * 1000.0)
             try:
@@ -276,11 +309,19 @@ class Shard:
                 del self.tick_ms[:5_000]
             next_t += self.period_s / self.speed
             self._write_queued(next_t - RECORDING_MARGIN_S)
-            delay = next_t - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -1.0:
-                next_t = time.perf_counter()  # far behind: drop the backlog, don't spiral
+            if next_t - time.perf_counter() < -1.0:
+                next_t = self._first_tick_time()  # far behind: drop the backlog, don't spiral
+
+    def _first_tick_time(self) -> float:
+        """The next tick time (a ``perf_counter`` time) on this shard's grid.
+
+        Shards tick on a grid of the system's monotonic clock, each at its own phase within
+        the period (`tick_phase`), so the shards of one host take turns instead of stepping
+        at the same instant and holding every core at once."""
+        period = self.period_s / self.speed
+        now_mono, now_perf = time.monotonic(), time.perf_counter()
+        grid = (math.floor(now_mono / period) + 1 + tick_phase(self.shard)) * period
+        return grid - now_mono + now_perf
 
     def _write_queued(self, deadline_s: float) -> None:
         """Carry out queued recording writes until ``deadline_s`` (a ``perf_counter`` time):
@@ -305,14 +346,17 @@ class Shard:
         self._drain_commands()
         t1 = clock()
         publish_s = self._step_and_publish(t0)
-        frames = self.world.frames()
-        finite = self.world.finite()
         t3 = clock()
         t2 = t3 - publish_s
+        frame_tick = self.tick % self.record_every == 0
+        frames: list[RobotFrame] = []
+        finite = np.ones(0, dtype=bool)
         self._record_commands()
-        self._update_progress(frames, finite)
+        if frame_tick:
+            frames, finite = self.world.frames(), self.world.finite()
+            self._update_progress(frames, finite)
         t3b = clock()
-        if self.tick % CONTROL_SWEEP_EVERY == 0:
+        if self.tick % self.control_sweep_every == 0:
             self._control_hinted.clear()
             self._read_control(self._control_ids)
         elif self._control_hinted:
@@ -320,10 +364,11 @@ class Shard:
             self._control_hinted.clear()
             self._read_control(hinted)
         t4 = clock()
-        self._record(frames, finite)
-        if self.cameras.requests:
-            recorders = {s.index: s.recorder for s in self.slots if s.recorder is not None}
-            self.cameras.render_due(self.world.datas, recorders)
+        if frame_tick:
+            self._record(frames, finite)
+            if self.cameras.requests:
+                recorders = {s.index: s.recorder for s in self.slots if s.recorder is not None}
+                self.cameras.render_due(self.world.datas, recorders)
         self._heartbeat()
         t5 = clock()
         phases = self.phase_s
@@ -715,7 +760,7 @@ class Shard:
         A fifth of the robots each tick, not all of them every fifth tick: the same work,
         without a long tick every 0.1 s.
         """
-        phase = self.tick % PROGRESS_EVERY
+        phase = (self.tick // self.record_every) % PROGRESS_EVERY
         for slot in self.slots[phase::PROGRESS_EVERY]:
             if slot.recorder is None or slot.progress is None:
                 continue
@@ -731,7 +776,7 @@ class Shard:
 
     def _states_due(self) -> list[int]:
         """Indexes of the robots whose state goes out this tick (see the module docstring)."""
-        publish_idle = self.tick % IDLE_PUBLISH_EVERY == 0
+        publish_idle = self.tick % self.idle_state_every == 0
         fresh, owed = [], []
         for slot in self.slots:
             if slot.driven():
@@ -954,7 +999,14 @@ def _code_version() -> str:
     return __version__
 
 
-def run_shard(settings: Any, *, n_robots: int, shard: int, speed: float = 1.0) -> int:
+def run_shard(
+    settings: Any,
+    *,
+    n_robots: int,
+    shard: int,
+    speed: float = 1.0,
+    control_hz: float | None = None,
+) -> int:
     """Entry point of ``dfactory fleet``: run until SIGTERM/SIGINT; returns the exit status."""
     logging.basicConfig(level=logging.WARNING)
     client = redis.Redis.from_url(settings.require_redis_url())
@@ -963,6 +1015,7 @@ def run_shard(settings: Any, *, n_robots: int, shard: int, speed: float = 1.0) -
         shard=shard,
         n_robots=n_robots,
         episodes_dir=Path(settings.storage_dir) / "episodes",
+        control_hz=settings.fleet_control_hz if control_hz is None else control_hz,
         speed=speed,
         render_budget_ms=settings.fleet_render_budget_ms,
     )

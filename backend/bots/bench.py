@@ -63,6 +63,7 @@ class PrivateStack:
     root: Path
     robots: int
     shards: int = 1
+    control_hz: float | None = None
     secret_key: str = field(default_factory=lambda: secrets.token_urlsafe(32))
     processes: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
     url: str = ""
@@ -96,6 +97,8 @@ class PrivateStack:
         children = [("api", ["api", "--port", str(api_port)])]
         for shard, robots in enumerate(split_robots(self.robots, self.shards)):
             args = ["fleet", "--robots", str(robots), "--shard", str(shard)]
+            if self.control_hz is not None:
+                args += ["--control-hz", str(self.control_hz)]
             children.append((f"fleet{shard}", args))
         for name, args in children:
             log = open(self.root / f"{name}.log", "wb")  # noqa: SIM115 - the child owns it
@@ -212,6 +215,11 @@ def default_bot_processes(sessions: int) -> int:
     return max(1, min(os.cpu_count() or 1, 4, -(-sessions // 25)))
 
 
+def default_shards(robots: int) -> int:
+    """One shard per core, at most 4, each with at least 25 robots."""
+    return max(1, min(os.cpu_count() or 1, 4, robots // 25))
+
+
 def run_teleop_benchmark(
     sessions: int,
     seconds: float,
@@ -222,7 +230,8 @@ def run_teleop_benchmark(
     command_hz: float = 30.0,
     bot_processes: int | None = None,
     bot_nice: int = 0,
-    shards: int = 1,
+    shards: int | None = None,
+    control_hz: float | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and return its result object.
 
@@ -237,11 +246,14 @@ def run_teleop_benchmark(
         bot_processes: worker processes for the bots; None: one per core, at most 4, and
             no more than one per 25 bots.
         bot_nice: CPU niceness of the bot processes (see `runner.run_bot_processes`).
-        shards: fleet shards of the private stack (on a 2-core machine a second shard
-            process costs more CPU than its shorter tick saves).
+        shards: fleet shards of the private stack; None: `default_shards`. Each shard
+            ticks at its own phase of the period, so two shards on two cores take turns.
+        control_hz: the private fleet's control rate in [Hz]; None: the settings' default.
     """
     if bot_processes is None:
         bot_processes = default_bot_processes(sessions)
+    if shards is None:
+        shards = default_shards(sessions)
 
     def drive(database_url: str, secret_key: str, base_url: str) -> dict[str, Any]:
         return runner.run_bot_tutors(
@@ -267,7 +279,7 @@ def run_teleop_benchmark(
         return {"stack": url, "seconds": seconds, "task": task, **result}
     probe_before = machine_probe_us()
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-teleop-") as tmp:
-        stack = PrivateStack(Path(tmp), robots=sessions, shards=shards)
+        stack = PrivateStack(Path(tmp), robots=sessions, shards=shards, control_hz=control_hz)
         try:
             stack.start()
             stack.wait_until_ready()

@@ -76,7 +76,7 @@ def test_cameras_are_off_by_default_and_record_rgbd_when_enabled(
         depth=True,
     )
     _start_all(redis_client, shard)
-    for _ in range(50):  # one second of sim time
+    for _ in range(round(1.0 / shard.period_s)):  # one second of sim time
         shard.step_once()
     plain = _episode_file(redis_client, shard, tmp_path, "s00-r000")
     with open(plain, "rb") as stream:
@@ -116,7 +116,8 @@ def test_the_render_budget_bounds_each_tick_and_serves_robots_in_turn(
     per_tick = [shard.cameras.frames_rendered]
     for _ in range(4):
         before = shard.cameras.frames_rendered
-        shard.step_once()
+        for _ in range(shard.record_every):  # cameras render on frame ticks
+            shard.step_once()
         per_tick.append(shard.cameras.frames_rendered - before)
     assert per_tick == [1, 1, 1, 1, 0], "one robot per tick, each in turn, then none is due"
     assert shard.cameras.frames_deferred >= 3

@@ -18,7 +18,7 @@ import redis
 
 from sim_fleet import bus
 from sim_fleet.episode_reader import read_episode
-from sim_fleet.shard import Shard
+from sim_fleet.shard import RECORD_HZ, Shard, tick_phase
 
 
 @pytest.fixture()
@@ -97,7 +97,7 @@ def test_episode_start_drive_finish_produces_a_durable_file(
             kind="target",
             pos=[goal.tolist(), shard.world.frame(0).target_pos[1].tolist()],
         )
-        _ticks(shard, 1)
+        _ticks(shard, shard.record_every)  # one recorded frame per command
     _control(redis_client, rid, "mark_subtask", name="grasp")
     _ticks(shard, 3)
     _control(redis_client, rid, "stop_episode", outcome="success")
@@ -111,7 +111,8 @@ def test_episode_start_drive_finish_produces_a_durable_file(
     path = tmp_path / finished["file_path"]
     assert hashlib.sha256(path.read_bytes()).hexdigest() == finished["sha256"]
     episode = read_episode(path)
-    assert len(episode.t_s) == finished["frame_count"] > 30
+    assert len(episode.t_s) == finished["frame_count"] >= 30
+    assert np.allclose(np.diff(episode.t_s), 1.0 / RECORD_HZ), "frames at 50 Hz, none missing"
     moved = np.linalg.norm(episode.ee_pos[-1, 0] - episode.ee_pos[0, 0])
     assert moved > 0.03, "the commanded motion is in the recording"
     assert episode.commands, "received commands are recorded with their seq"
@@ -178,8 +179,8 @@ def test_a_driven_robot_publishes_each_new_command_and_at_least_30_hz_without(
     pubsub = _watch_states(redis_client, rid)
     _start(redis_client, shard, rid)
     _states(pubsub)
-    # No commands: states still come at >= 30 Hz of sim time (ticks are 50 Hz).
-    for _ in range(50):
+    # No commands: states still come at >= 30 Hz of sim time (ticks are 100 Hz).
+    for _ in range(round(1.0 / shard.period_s)):  # one second
         shard.step_once()
     quiet = _states(pubsub)
     assert 30 <= len(quiet) <= 34
@@ -198,8 +199,6 @@ def test_a_driven_robot_publishes_each_new_command_and_at_least_30_hz_without(
 def test_control_requests_apply_on_the_next_tick_and_unhinted_ones_on_the_sweep(
     shard: Shard, redis_client: redis.Redis
 ) -> None:
-    from sim_fleet.shard import CONTROL_SWEEP_EVERY
-
     _control(redis_client, "s00-r000", "assign", task="pick_place", session="S1", seed=1)
     time.sleep(0.05)
     shard.step_once()
@@ -209,7 +208,7 @@ def test_control_requests_apply_on_the_next_tick_and_unhinted_ones_on_the_sweep(
         bus.control_stream("s00-r001"),
         bus.encode_control("assign", task="pick_place", session="S2", seed=2),  # type: ignore[arg-type]
     )
-    for _ in range(CONTROL_SWEEP_EVERY + 1):
+    for _ in range(shard.control_sweep_every + 1):
         shard.step_once()
     assert shard.by_id["s00-r001"].session == "S2"
 
@@ -225,7 +224,7 @@ def test_finished_episodes_carry_the_motion_stats_of_their_file(
     for seq in range(1, 40):
         goal = start + np.array([[0.002 * seq, 0.0, 0.0], [0.0, 0.0, 0.0]])
         _command(redis_client, rid, seq=seq, session="S1", kind="target", pos=goal.tolist())
-        _ticks(shard, 1)
+        _ticks(shard, shard.record_every)
     _control(redis_client, rid, "stop_episode", outcome="success")
     _ticks(shard, 1)
     shard._finisher.submit(lambda: None).result()
@@ -251,19 +250,22 @@ def test_recording_waits_for_spare_time_and_loses_no_frame(
     _start(redis_client, shard, rid)
     recorder = shard.by_id[rid].recorder
     assert recorder is not None
-    for _ in range(150):
+    for _ in range(150 * shard.record_every):
         shard.step_once()  # back to back: no spare time, the queue fills to its bound
     assert recorder.pending == recorder.max_pending
-    shard.run(max_ticks=shard.tick + 10)  # paced ticks leave time to write the queue
+    shard.run(max_ticks=shard.tick + 10 * shard.record_every)  # paced: time to write the queue
     assert recorder.pending == 0
     assert shard.phase_s["recording_queued"] > 0
+    # Frame ticks after the one whose control phase started the episode, up to the stop.
+    started, last = shard.by_id[rid].episode_started_tick, shard.tick - 1
+    expected = sum(1 for t in range(started + 1, last + 1) if t % shard.record_every == 0)
     _control(redis_client, rid, "stop_episode", outcome="success")
     _ticks(shard, 1)
     shard._finisher.submit(lambda: None).result()
     finished = _events(redis_client)[-1][1]
     episode = read_episode(tmp_path / finished["file_path"])
-    assert len(episode.t_s) == finished["frame_count"] == 161
-    assert np.allclose(np.diff(episode.t_s), shard.period_s), "no tick is missing"
+    assert len(episode.t_s) == finished["frame_count"] == expected > 150
+    assert np.allclose(np.diff(episode.t_s), 1.0 / RECORD_HZ), "no frame is missing"
 
 
 def test_commands_flow_again_after_redis_drops_the_subscription(
@@ -340,7 +342,8 @@ def test_an_episode_ended_while_redis_is_down_is_registered_once_it_is_back(
         episode_id = shard.by_id["s00-r000"].episode_id
         server.terminate()
         server.wait()
-        shard.run(max_ticks=shard.tick + 50)  # the robots keep running without Redis
+        # One second: the robots keep running without Redis.
+        shard.run(max_ticks=shard.tick + round(1.0 / shard.period_s))
         assert shard.world.time_s(0) > 0.9
         shard.close()  # stopping ends the episode; its event cannot reach Redis
         pending = list((tmp_path / "episodes").rglob("*.event.json"))
@@ -356,3 +359,19 @@ def test_an_episode_ended_while_redis_is_down_is_registered_once_it_is_back(
     finally:
         server.terminate()
         server.wait()
+
+
+def test_shards_tick_on_one_grid_each_at_its_own_phase(
+    redis_client: redis.Redis, tmp_path: Path
+) -> None:
+    assert [tick_phase(n) for n in range(5)] == [0.0, 0.5, 0.25, 0.75, 0.125]
+    for number in (0, 1, 3):
+        other = Shard(redis_client, shard=number, n_robots=1, episodes_dir=tmp_path / "e")
+        try:
+            first = other._first_tick_time()
+            on_monotonic = first - time.perf_counter() + time.monotonic()
+            assert 0 < first - time.perf_counter() <= other.period_s * 1.76
+            phase = (on_monotonic / other.period_s) % 1.0
+            assert min(abs(phase - tick_phase(number)), 1 - abs(phase - tick_phase(number))) < 0.02
+        finally:
+            other.close()
