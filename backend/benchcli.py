@@ -66,12 +66,7 @@ def bench_teleop(
         int | None,
         typer.Option(help="processes running the bots (default: one per core, at most 4)", min=1),
     ] = None,
-    shards: Annotated[
-        int | None,
-        typer.Option(
-            help="fleet shards of the private stack (default: one per core, at most 4)", min=1
-        ),
-    ] = None,
+    shards: Annotated[int, typer.Option(help="fleet shards of the private stack", min=1)] = 1,
     control_hz: Annotated[
         float | None,
         typer.Option(help="control rate of the private fleet in Hz (default: the settings')"),

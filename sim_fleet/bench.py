@@ -3,8 +3,10 @@ scripted command stream from a separate process, timed tick by tick."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing as mp
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -16,6 +18,31 @@ import redis
 from sim_fleet import bus
 from sim_fleet.collector import freeze_long_lived
 from sim_fleet.shard import DEFAULT_CONTROL_HZ, Shard
+
+_CLOCK_TICKS_S = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int, descendants: bool = False) -> float:
+    """User + system CPU time in [s] used so far by process `pid` (Linux /proc), plus that of
+    its live descendants when asked (a shard and its recorder process)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    total = (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS_S
+    if descendants:
+        for child in _children(pid):
+            with contextlib.suppress(FileNotFoundError, ProcessLookupError):  # exited meanwhile
+                total += cpu_seconds(child, descendants=True)
+    return total
+
+
+def _children(pid: int) -> list[int]:
+    children: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            children += [int(c) for c in (task / "children").read_text().split()]
+        except FileNotFoundError:
+            continue
+    return children
+
 
 COMMAND_HZ = 30.0
 
@@ -121,9 +148,13 @@ def _measure(
     shard.tick_ms.clear()
     shard.phase_s = dict.fromkeys(shard.phase_s, 0.0)
     ticks = round(seconds / shard.period_s)
+    recorder_pid = shard._recorder.pid
+    assert recorder_pid is not None
     start_tick, wall0, cpu0 = shard.tick, time.perf_counter(), time.process_time()
+    recorder_cpu0 = cpu_seconds(recorder_pid)
     shard.run(max_ticks=shard.tick + ticks)
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    recorder_cpu = cpu_seconds(recorder_pid) - recorder_cpu0
     recording = all(slot.recorder is not None for slot in shard.slots)
     applied = sum(max(slot.last_seq, 0) for slot in shard.slots)
     feeder.terminate()
@@ -140,7 +171,8 @@ def _measure(
         "tick_p50_ms": round(float(np.percentile(tick_ms, 50)), 3),
         "tick_p99_ms": round(float(np.percentile(tick_ms, 99)), 3),
         "tick_max_ms": round(float(tick_ms.max()), 3),
-        "cpu_cores_used": round(cpu / wall, 3),
+        "cpu_cores_used": round((cpu + recorder_cpu) / wall, 3),
+        "cpu_cores_recorder": round(recorder_cpu / wall, 3),
         "physics_steps_per_s": round(robots * ticks_run * shard.world.substeps / wall, 1),
         "physics_timestep_ms": round(float(shard.world.model.opt.timestep) * 1000, 3),
         "control_hz": round(1.0 / shard.period_s, 3),

@@ -42,3 +42,44 @@ class RobotFrame:
     object_pos: np.ndarray
     object_quat: np.ndarray
     clamped: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=bool))
+
+
+@dataclass(slots=True)
+class FrameBatch:
+    """`RobotFrame`s of n robots at one tick: the same fields with a leading robot axis.
+
+    Attributes:
+        t_s: (n,) simulation times in [s]; every other field is (n, ...) of its
+            `RobotFrame` shape.
+    """
+
+    t_s: np.ndarray
+    qpos: np.ndarray
+    qvel: np.ndarray
+    ee_pos: np.ndarray
+    ee_quat: np.ndarray
+    gripper: np.ndarray
+    target_pos: np.ndarray
+    target_quat: np.ndarray
+    object_pos: np.ndarray
+    object_quat: np.ndarray
+    clamped: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def frame(self, row: int) -> RobotFrame:
+        """Row ``row`` as a `RobotFrame` whose arrays are views into this batch."""
+        return RobotFrame(
+            float(self.t_s[row]),
+            self.qpos[row],
+            self.qvel[row],
+            self.ee_pos[row],
+            self.ee_quat[row],
+            self.gripper[row],
+            self.target_pos[row],
+            self.target_quat[row],
+            self.object_pos[row],
+            self.object_quat[row],
+            self.clamped[row],
+        )

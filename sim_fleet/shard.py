@@ -22,10 +22,10 @@ period) and how much of the physics runs before its state goes out; frames are r
 ``RECORD_HZ`` whatever the control rate, so a faster control loop costs only its per-tick
 work (IK, reading the robots back), not more recording.
 
-Recording (frames, commands, events, images) only queues writes during the tick; they are
-encoded and written in the time left before the next tick (`sim_fleet.recording.deferred`),
-so a tick's own work is commands, physics, publishing and control. A shard with no time left
-writes them in the tick once a robot's queue is full, as if there were no queue.
+Recording (frames, commands, events, images) is only handed to the shard's recorder process
+(`sim_fleet.recording.process`), one message per tick with a frame tick's frames as one
+batch; the files are encoded, compressed and written there, at a lower CPU priority. A tick's
+own work is commands, physics, publishing and control.
 
 State goes out before control requests, detection and recording: a tutor's command → state
 latency is the wait for the next tick, the command phase and the physics of the robots
@@ -59,10 +59,9 @@ import redis
 from sim_fleet import bus
 from sim_fleet.cameras import CameraRequestError, CameraRig, parse_request
 from sim_fleet.collector import freeze_long_lived
-from sim_fleet.episode_stats import MotionTrace
 from sim_fleet.frames import RobotFrame
-from sim_fleet.recording import EpisodeRecorder, RecordedFile, recover_partials
-from sim_fleet.recording.deferred import DeferredRecorder
+from sim_fleet.recording import recover_partials
+from sim_fleet.recording.process import RecorderDied, RecorderProcess, RemoteEpisode
 from sim_fleet.resp import Endpoint, PubSubSocket
 from sim_fleet.resp import publish as resp_publish
 from sim_fleet.robot import teleop_mapping
@@ -89,9 +88,6 @@ PROGRESS_EVERY = 5
 # Every stream is read at this rate [Hz], for hints lost (a Redis reconnect) or never sent.
 CONTROL_SWEEP_HZ = 5.0
 HEARTBEAT_PERIOD_S = 1.0
-# Queued recording writes stop this long before the next tick is due [s]; one write takes
-# tens of µs, closing a chunk about a millisecond.
-RECORDING_MARGIN_S = 0.001
 # Next to an episode file whose ``episode_finished`` Redis does not have yet.
 PENDING_EVENT_SUFFIX = ".event.json"
 OUTCOMES = ("success", "failure", "discard")
@@ -110,7 +106,7 @@ class RobotSlot:
     tutor_id: int | None = None
     mode: str = "teleop"
     episode_id: str | None = None
-    recorder: DeferredRecorder | None = None
+    recorder: RemoteEpisode | None = None
     progress: TaskProgress | None = None
     last_seq: int = -1
     last_client_t: float = 0.0
@@ -118,7 +114,6 @@ class RobotSlot:
     last_error: str | None = None
     hand: list[teleop_mapping.TeleopState | None] = field(default_factory=lambda: [None, None])
     markers: list[dict[str, Any]] = field(default_factory=list)
-    motion: MotionTrace | None = None
     # The tick whose control phase started the episode: that tick's frame predates the reset.
     episode_started_tick: int = -1
     # A command applied since the last published state, which must carry its seq.
@@ -191,9 +186,11 @@ class Shard:
         self.tick_ms: list[float] = []
         # Wall seconds spent in each phase of the tick, summed (what dominates the tick).
         self.phase_s = dict.fromkeys(
-            ("commands", "control", "physics", "recording", "publish", "recording_queued"), 0.0
+            ("commands", "control", "physics", "recording", "publish"), 0.0
         )
-        self._write_cursor = 0  # the robot whose queued writes go first after the next tick
+        self._recorder = RecorderProcess(
+            self.episodes_dir, self.world.joint_names, self.world.object_names
+        )
         self._finisher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="finish")
         self._commands = PubSubSocket(
             Endpoint.from_client(client),
@@ -204,7 +201,7 @@ class Shard:
         self._writes: Any = None
         self._tick_thread = threading.get_ident()
         self._commands_to_record: list[
-            tuple[DeferredRecorder, float, int, str | None, float, dict[str, Any]]
+            tuple[RemoteEpisode, float, int, str | None, float, dict[str, Any]]
         ] = []
         self._state_credit_per_tick = STATE_MIN_HZ / control_hz
         # Rates in ticks: a frame every `record_every` ticks, and so on.
@@ -258,6 +255,8 @@ class Shard:
                 outcome=episode.outcome,
                 metadata=episode.metadata,
             )
+        # After recovery, which must see only the files of earlier runs.
+        self._recorder.start()
         for stream in self._control_ids:
             try:
                 self.client.xgroup_create(stream, "shard", id="0", mkstream=True)
@@ -277,7 +276,9 @@ class Shard:
             if slot.recorder is not None:
                 # A stopping shard keeps what was recorded: the episode ends as a failure.
                 self._finish_episode(slot, "failure", reason="shard stopped")
-        self._finisher.shutdown(wait=True)
+        self._recorder.send_tick()
+        self._finisher.shutdown(wait=True)  # every finish answered, or failed
+        self._recorder.close()
         self.cameras.close()
         self._commands.close()
         if self._state_publisher is not None:
@@ -308,7 +309,7 @@ class Shard:
             if len(self.tick_ms) > 10_000:
                 del self.tick_ms[:5_000]
             next_t += self.period_s / self.speed
-            self._write_queued(next_t - RECORDING_MARGIN_S)
+            self._recorder.check()
             if next_t - time.perf_counter() < -1.0:
                 next_t = self._first_tick_time()  # far behind: drop the backlog, don't spiral
 
@@ -323,23 +324,6 @@ class Shard:
         grid = (math.floor(now_mono / period) + 1 + tick_phase(self.shard)) * period
         return grid - now_mono + now_perf
 
-    def _write_queued(self, deadline_s: float) -> None:
-        """Carry out queued recording writes until ``deadline_s`` (a ``perf_counter`` time):
-        the tick's spare time. Robots take turns; one cut off by the deadline goes first
-        next time."""
-        started = time.perf_counter()
-        slots, n = self.slots, len(self.slots)
-        first = self._write_cursor
-        for k in range(n):
-            recorder = slots[(first + k) % n].recorder
-            if recorder is None or not recorder.pending:
-                continue
-            recorder.run_until(deadline_s)
-            if recorder.pending:
-                self._write_cursor = (first + k) % n
-                break
-        self.phase_s["recording_queued"] += time.perf_counter() - started
-
     def step_once(self) -> None:
         clock = time.perf_counter
         t0 = clock()
@@ -349,12 +333,11 @@ class Shard:
         t3 = clock()
         t2 = t3 - publish_s
         frame_tick = self.tick % self.record_every == 0
-        frames: list[RobotFrame] = []
         finite = np.ones(0, dtype=bool)
         self._record_commands()
         if frame_tick:
-            frames, finite = self.world.frames(), self.world.finite()
-            self._update_progress(frames, finite)
+            finite = self.world.finite()
+            self._update_progress(finite)
         t3b = clock()
         if self.tick % self.control_sweep_every == 0:
             self._control_hinted.clear()
@@ -365,10 +348,11 @@ class Shard:
             self._read_control(hinted)
         t4 = clock()
         if frame_tick:
-            self._record(frames, finite)
+            self._record(finite)
             if self.cameras.requests:
                 recorders = {s.index: s.recorder for s in self.slots if s.recorder is not None}
                 self.cameras.render_due(self.world.datas, recorders)
+        self._recorder.send_tick()
         self._heartbeat()
         t5 = clock()
         phases = self.phase_s
@@ -627,17 +611,8 @@ class Shard:
             "model_version": MODEL_VERSION,
             "code_version": _code_version(),
         }
-        recorder = EpisodeRecorder.open(
-            self.episodes_dir,
-            episode_id,
-            metadata,
-            self.world.joint_names,
-            self.world.object_names,
-            started_at,
-        )
-        slot.motion = MotionTrace()
-        # Writes wait for the tick's spare time (see `run`); the motion trace follows them.
-        slot.recorder = DeferredRecorder(recorder, slot.motion)
+        # The file is created by the recorder process, as are all its writes.
+        slot.recorder = self._recorder.open(episode_id, metadata, started_at)
         slot.episode_id = episode_id
         slot.progress = TaskProgress(get_task(slot.task), self.world.object_names)
         slot.markers = []
@@ -685,21 +660,22 @@ class Shard:
             "subtask_markers": tutor_markers,
             "ended_at": time.time(),
         }
-        motion = slot.motion
-        slot.recorder, slot.episode_id, slot.progress, slot.motion = None, None, None, None
+        slot.recorder, slot.episode_id, slot.progress = None, None, None
         if outcome == "discard":
             recorder.abort()
             self._emit("episode_finished", **fields, file_path=None)
             return
-        recorder.flush()  # here, on the tick's thread: the finisher only finishes the file
+        finishing = recorder.finish(outcome)  # after every write of the episode
 
         def finish() -> None:
             try:
-                recorded: RecordedFile = recorder.finish(outcome)
+                finished = finishing.result()
             except Exception as exc:  # the file stays .partial and is recovered on restart
-                log.exception("finishing episode %s failed", episode_id)
-                self._emit("fault", robot_id=fields["robot_id"], reason=f"finish failed: {exc}")
+                log.error("finishing episode %s failed: %s", episode_id, exc)
+                with contextlib.suppress(redis.RedisError):
+                    self._emit("fault", robot_id=fields["robot_id"], reason=f"finish failed: {exc}")
                 return
+            recorded = finished.file
             event = {
                 **fields,
                 "file_path": f"episodes/{recorded.relpath}",
@@ -707,7 +683,7 @@ class Shard:
                 "sha256": recorded.sha256,
                 "frame_count": recorded.frame_count,
                 "duration_s": recorded.duration_s,
-                "motion": _motion_summary(motion),
+                "motion": finished.motion,
             }
             self._announce_finished(recorded.path, event)
 
@@ -740,21 +716,26 @@ class Shard:
             pending.unlink(missing_ok=True)
             return
 
-    def _record(self, frames: list[RobotFrame], finite: np.ndarray) -> None:
+    def _record(self, finite: np.ndarray) -> None:
+        """A frame of every robot in an episode, sent to the recorder as one batch."""
+        rows: list[int] = []
+        episode_ids: list[str] = []
         for slot in self.slots:
             if slot.recorder is None:
                 continue
             if slot.episode_started_tick == self.tick:
-                continue  # frames were taken before the control phase reset this robot
-            frame = frames[slot.index]
+                continue  # the state predates the control phase that reset this robot
             if not finite[slot.index]:
                 self._emit("fault", robot_id=slot.robot_id, reason="physics diverged")
                 self._finish_episode(slot, "failure", reason="physics diverged")
                 self._reset(slot, slot.task, self._new_seed())
                 continue
-            slot.recorder.write_frame(frame)
+            rows.append(slot.index)
+            episode_ids.append(slot.recorder.episode_id)
+        if rows:
+            self._recorder.write_frames(episode_ids, self.world.frame_batch(rows))
 
-    def _update_progress(self, frames: list[RobotFrame], finite: np.ndarray) -> None:
+    def _update_progress(self, finite: np.ndarray) -> None:
         """Subtask and success checks, at 10 Hz: 0.1 s resolution for a fifth of the cost.
 
         A fifth of the robots each tick, not all of them every fifth tick: the same work,
@@ -764,9 +745,9 @@ class Shard:
         for slot in self.slots[phase::PROGRESS_EVERY]:
             if slot.recorder is None or slot.progress is None:
                 continue
-            frame = frames[slot.index]
             if not finite[slot.index]:
                 continue  # `_record` ends the episode
+            frame = self.world.frame(slot.index)
             for name in slot.progress.update(frame):
                 slot.recorder.write_event(
                     frame.t_s, "subtask", {"name": name, "source": "sim", "t_s": frame.t_s}
@@ -970,17 +951,6 @@ def _stream_entries(reply: Any) -> list[tuple[str, list[tuple[bytes, dict[bytes,
     return result
 
 
-def _motion_summary(motion: MotionTrace | None) -> dict[str, float] | None:
-    """The episode's motion stats for the registry; None lets it read them from the file."""
-    if motion is None:
-        return None
-    try:
-        return motion.summary().as_dict()
-    except ValueError:
-        log.exception("motion summary failed")
-        return None
-
-
 def _reply_off_connection(client: redis.Redis) -> Any:
     """A dedicated connection that never reads replies (``CLIENT REPLY OFF``).
 
@@ -1029,6 +999,10 @@ def run_shard(
     freeze_long_lived()
     try:
         instance.run()
+    except RecorderDied as exc:
+        # Episodes in flight stay partial; the restarted shard recovers them.
+        log.error("stopping: %s", exc)
+        return 1
     finally:
         instance.close()
     return 0

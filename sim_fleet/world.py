@@ -18,7 +18,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from sim_fleet.frames import ARMS, RobotFrame
+from sim_fleet.frames import ARMS, FrameBatch, RobotFrame
 from sim_fleet.robot import ik, model, workcell
 from sim_fleet.robot.commands import RobotCommand, parse_command, validate_command
 from sim_fleet.robot.controller import ControllerConfig, FleetController
@@ -396,6 +396,26 @@ class World:
             )
             for i in range(self.n_robots)
         ]
+
+    def frame_batch(self, rows: Sequence[int]) -> FrameBatch:
+        """The current state of the robots ``rows``, copied into one batch (row j is
+        robot ``rows[j]``): what a frame tick sends to the recorder in one piece."""
+        index = np.asarray(rows, dtype=np.intp)
+        c, n = self.controller, self._n_robot_q
+        objects = self._qpos[index][:, self._obj_qslice].reshape(len(index), -1, 7)
+        return FrameBatch(
+            self._time[index],
+            self._qpos[index, :n],
+            self._qvel[index],
+            self._ee_pos[index],
+            self._ee_quat[index],
+            self._gripper_open[index],
+            c.target_pos[index],
+            c.target_quat[index],
+            objects[..., :3].copy(),
+            objects[..., 3:].copy(),
+            c.clamped[index],
+        )
 
     def finite(self) -> np.ndarray:
         """(K,) True for each robot whose joint positions are all finite (physics sound)."""

@@ -33,17 +33,11 @@ import httpx
 import numpy as np
 
 from backend.bots import accounts, runner
-from sim_fleet.bench import machine_probe_us
+from sim_fleet.bench import cpu_seconds, machine_probe_us
 
 STOP_GRACE_S = 15.0
 HEALTH_TIMEOUT_S = 120.0
 _CLOCK_TICKS_S = os.sysconf("SC_CLK_TCK")
-
-
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU time in [s] used so far by process `pid` (Linux /proc)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS_S
 
 
 def machine_busy_s() -> float:
@@ -215,11 +209,6 @@ def default_bot_processes(sessions: int) -> int:
     return max(1, min(os.cpu_count() or 1, 4, -(-sessions // 25)))
 
 
-def default_shards(robots: int) -> int:
-    """One shard per core, at most 4, each with at least 25 robots."""
-    return max(1, min(os.cpu_count() or 1, 4, robots // 25))
-
-
 def run_teleop_benchmark(
     sessions: int,
     seconds: float,
@@ -230,7 +219,7 @@ def run_teleop_benchmark(
     command_hz: float = 30.0,
     bot_processes: int | None = None,
     bot_nice: int = 0,
-    shards: int | None = None,
+    shards: int = 1,
     control_hz: float | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and return its result object.
@@ -246,14 +235,13 @@ def run_teleop_benchmark(
         bot_processes: worker processes for the bots; None: one per core, at most 4, and
             no more than one per 25 bots.
         bot_nice: CPU niceness of the bot processes (see `runner.run_bot_processes`).
-        shards: fleet shards of the private stack; None: `default_shards`. Each shard
-            ticks at its own phase of the period, so two shards on two cores take turns.
+        shards: fleet shards of the private stack. Each ticks at its own phase of the
+            period; on a 2-core machine one shard (and its recorder process) leaves the
+            API and the bots more of the CPU than two.
         control_hz: the private fleet's control rate in [Hz]; None: the settings' default.
     """
     if bot_processes is None:
         bot_processes = default_bot_processes(sessions)
-    if shards is None:
-        shards = default_shards(sessions)
 
     def drive(database_url: str, secret_key: str, base_url: str) -> dict[str, Any]:
         return runner.run_bot_tutors(
@@ -285,14 +273,17 @@ def run_teleop_benchmark(
             stack.wait_until_ready()
             # Accounts first: password hashing is setup, not part of the measured window.
             accounts.ensure_bot_users(stack.database_url, stack.secret_key, sessions)
-            cpu_before = {name: cpu_seconds(p.pid) for name, p in stack.processes.items()}
+            # A shard's CPU includes its recorder process's.
+            cpu_before = {
+                name: cpu_seconds(p.pid, descendants=True) for name, p in stack.processes.items()
+            }
             machine_before = machine_busy_s()
             wall_before = time.monotonic()
             with ShardTimingSampler(stack.redis_url) as sampler:
                 result = drive(stack.database_url, stack.secret_key, stack.url)
             wall = time.monotonic() - wall_before
             used = {
-                name: (cpu_seconds(p.pid) - cpu_before[name]) / wall
+                name: (cpu_seconds(p.pid, descendants=True) - cpu_before[name]) / wall
                 for name, p in stack.processes.items()
             }
             cpu = {

@@ -20,6 +20,6 @@ def test_bench_fleet_prints_the_shards_timing_and_the_machine_probe() -> None:
     assert report["episode_files"] == 3, "every robot's episode is finished into a file"
     assert report["real_time_factor"] > 0.5
     assert sum(report["tick_share"].values()) > 0.99
-    assert report["tick_share"]["recording_queued"] > 0, "recording ran in spare time"
+    assert 0 < report["cpu_cores_recorder"] < report["cpu_cores_used"], "the recorder wrote"
     before, after = report["machine_probe_us"]
     assert 0 < before < 1000 and 0 < after < 1000

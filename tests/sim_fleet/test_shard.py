@@ -243,19 +243,14 @@ def test_finished_episodes_carry_the_motion_stats_of_their_file(
         assert finished["motion"][name] == pytest.approx(value, rel=1e-3, abs=tolerance), name
 
 
-def test_recording_waits_for_spare_time_and_loses_no_frame(
+def test_the_recorder_process_writes_every_frame_even_when_ticks_run_back_to_back(
     shard: Shard, redis_client: redis.Redis, tmp_path: Path
 ) -> None:
     rid = "s00-r000"
     _start(redis_client, shard, rid)
-    recorder = shard.by_id[rid].recorder
-    assert recorder is not None
     for _ in range(150 * shard.record_every):
-        shard.step_once()  # back to back: no spare time, the queue fills to its bound
-    assert recorder.pending == recorder.max_pending
-    shard.run(max_ticks=shard.tick + 10 * shard.record_every)  # paced: time to write the queue
-    assert recorder.pending == 0
-    assert shard.phase_s["recording_queued"] > 0
+        shard.step_once()  # back to back, faster than the recorder is sent work
+    shard.run(max_ticks=shard.tick + 10 * shard.record_every)
     # Frame ticks after the one whose control phase started the episode, up to the stop.
     started, last = shard.by_id[rid].episode_started_tick, shard.tick - 1
     expected = sum(1 for t in range(started + 1, last + 1) if t % shard.record_every == 0)
@@ -266,6 +261,36 @@ def test_recording_waits_for_spare_time_and_loses_no_frame(
     episode = read_episode(tmp_path / finished["file_path"])
     assert len(episode.t_s) == finished["frame_count"] == expected > 150
     assert np.allclose(np.diff(episode.t_s), 1.0 / RECORD_HZ), "no frame is missing"
+    assert finished["motion"]["duration_s"] == pytest.approx(episode.t_s[-1] - episode.t_s[0])
+
+
+def test_a_shard_whose_recorder_dies_stops_and_its_episode_is_recovered_on_restart(
+    redis_client: redis.Redis, tmp_path: Path
+) -> None:
+    from sim_fleet.recording.process import RecorderDied
+
+    episodes = tmp_path / "episodes"
+    first = Shard(redis_client, shard=0, n_robots=1, episodes_dir=episodes)
+    first.start()
+    try:
+        _start(redis_client, first, "s00-r000")
+        episode_id = first.by_id["s00-r000"].episode_id
+        # 6 s: a chunk spans at most 5 s of episode, so the first one reaches the disk.
+        first.run(max_ticks=first.tick + round(6.0 / first.period_s))
+        recorder_pid = first._recorder.pid
+        assert recorder_pid is not None
+        os.kill(recorder_pid, signal.SIGKILL)
+        with pytest.raises(RecorderDied):
+            first.run(max_ticks=first.tick + 500)
+    finally:
+        first.close()
+    assert not [kind for kind, _ in _events(redis_client) if kind == "episode_finished"]
+    restarted = Shard(redis_client, shard=0, n_robots=1, episodes_dir=episodes)
+    restarted.start()
+    restarted.close()
+    recovered = [body for kind, body in _events(redis_client) if kind == "episode_recovered"]
+    assert [body["episode_id"] for body in recovered] == [episode_id]
+    assert recovered[0]["frame_count"] > 100, "what reached the disk is kept"
 
 
 def test_commands_flow_again_after_redis_drops_the_subscription(
