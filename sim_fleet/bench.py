@@ -148,7 +148,7 @@ def _measure(
     shard.tick_ms.clear()
     shard.phase_s = dict.fromkeys(shard.phase_s, 0.0)
     ticks = round(seconds / shard.period_s)
-    recorder_pid = shard._recorder.pid
+    recorder_pid = shard.recorder_pid
     assert recorder_pid is not None
     start_tick, wall0, cpu0 = shard.tick, time.perf_counter(), time.process_time()
     recorder_cpu0 = cpu_seconds(recorder_pid)

@@ -65,9 +65,6 @@ class FrameBatch:
     object_quat: np.ndarray
     clamped: np.ndarray
 
-    def __len__(self) -> int:
-        return len(self.t_s)
-
     def frame(self, row: int) -> RobotFrame:
         """Row ``row`` as a `RobotFrame` whose arrays are views into this batch."""
         return RobotFrame(

@@ -289,6 +289,11 @@ class Shard:
                 self.client.hdel(bus.ROBOTS_KEY, *self.by_id)
             self.client.hdel(bus.SHARDS_KEY, str(self.shard))
 
+    @property
+    def recorder_pid(self) -> int | None:
+        """Process id of the shard's recorder process, once started."""
+        return self._recorder.pid
+
     def run(self, max_ticks: int | None = None) -> None:
         """Tick until stopped, paced to wall time. While Redis is unreachable the robots keep
         stepping and recording; what needed Redis in those ticks is retried or dropped."""

@@ -365,38 +365,6 @@ class World:
             fields = tuple(f.copy() for f in fields)
         return RobotFrame(float(self._time[i]), *fields)
 
-    def frames(self) -> list[RobotFrame]:
-        """The current state of every robot; cheaper than calling `frame` K times.
-
-        The frames' arrays are views into copies made for this call, so they stay valid
-        after later ticks.
-        """
-        c, n = self.controller, self._n_robot_q
-        qpos = self._qpos[:, :n].copy()
-        qvel = self._qvel.copy()
-        ee_pos, ee_quat = self._ee_pos.copy(), self._ee_quat.copy()
-        gripper = self._gripper_open.copy()
-        target_pos, target_quat = c.target_pos.copy(), c.target_quat.copy()
-        objects = self._qpos[:, self._obj_qslice].reshape(self.n_robots, -1, 7)
-        object_pos, object_quat = objects[..., :3].copy(), objects[..., 3:].copy()
-        clamped = c.clamped.copy()
-        return [
-            RobotFrame(
-                float(self._time[i]),
-                qpos[i],
-                qvel[i],
-                ee_pos[i],
-                ee_quat[i],
-                gripper[i],
-                target_pos[i],
-                target_quat[i],
-                object_pos[i],
-                object_quat[i],
-                clamped[i],
-            )
-            for i in range(self.n_robots)
-        ]
-
     def frame_batch(self, rows: Sequence[int]) -> FrameBatch:
         """The current state of the robots ``rows``, copied into one batch (row j is
         robot ``rows[j]``): what a frame tick sends to the recorder in one piece."""

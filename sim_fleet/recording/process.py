@@ -35,8 +35,7 @@ import numpy as np
 
 from sim_fleet.episode_stats import MotionTrace
 from sim_fleet.frames import FrameBatch
-from sim_fleet.recording.channels import EVENT_TOPICS
-from sim_fleet.recording.recorder import EpisodeRecorder, RecordedFile
+from sim_fleet.recording.recorder import EpisodeRecorder, RecordedFile, check_event_kind
 
 log = logging.getLogger("dfactory.fleet")
 
@@ -68,8 +67,8 @@ class FinishedEpisode:
 class RecorderProcess:
     """The shard's side of the recorder process: queues a tick's work and sends it.
 
-    Every method but `close` is called from the shard's tick thread. `episode_finished`
-    futures resolve on the thread reading the child's answers.
+    Called from the shard's tick thread; the futures `RemoteEpisode.finish` returns resolve
+    on the thread reading the child's answers.
 
     Args:
         episodes_dir: root of the episode store.
@@ -258,9 +257,7 @@ class RemoteEpisode:
         )
 
     def write_event(self, t_s: float, kind: str, data: Mapping[str, Any]) -> None:
-        # Refused now, where the caller can see it, not when the child reaches it.
-        if kind not in EVENT_TOPICS:
-            raise ValueError(f"unknown event kind {kind!r}; expected one of {list(EVENT_TOPICS)}")
+        check_event_kind(kind)  # now, where the caller sees it, not when the child gets it
         self._recorder._queue(("event", self.episode_id, t_s, kind, dict(data)))
 
     def write_image(self, t_s: float, camera_name: str, image: bytes, format: str) -> None:
@@ -357,7 +354,13 @@ class _EpisodeWriter:
     def _finish(self, episode_id: str, outcome: str | None) -> None:
         entry = self.episodes.pop(episode_id, None)
         if entry is None:
-            self.replies.send(("failed", episode_id, "the episode file could not be opened"))
+            self.replies.send(
+                (
+                    "failed",
+                    episode_id,
+                    "no open file for this episode: its open failed, or it was aborted",
+                )
+            )
             return
         recorder, motion = entry
         try:

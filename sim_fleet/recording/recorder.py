@@ -85,6 +85,12 @@ def metadata_strings(metadata: Mapping[str, Any]) -> dict[str, str]:
     return out
 
 
+def check_event_kind(kind: str) -> None:
+    """Raises ValueError unless ``kind`` is an event kind `EpisodeRecorder.write_event` records."""
+    if kind not in ch.EVENT_TOPICS:
+        raise ValueError(f"unknown event kind {kind!r}; expected one of {list(ch.EVENT_TOPICS)}")
+
+
 class EpisodeRecorder:
     """Records one episode of one robot. Build it with ``EpisodeRecorder.open``.
 
@@ -251,7 +257,7 @@ class EpisodeRecorder:
             ValueError: for an unknown kind.
         """
         self._check_open()
-        self.check_event_kind(kind)
+        check_event_kind(kind)
         channel = self._events[kind]
         log_time = self._start_ns + round(t_s * 1e9)
         body = orjson.dumps({"t_s": t_s, "kind": kind, "data": data}, option=_NUMPY)
@@ -269,11 +275,6 @@ class EpisodeRecorder:
         if kind == "outcome":
             self._outcome = str(data.get("outcome", "")) or None
         self._after_write(log_time)
-
-    def check_event_kind(self, kind: str) -> None:
-        """Raises ValueError unless ``kind`` is an event kind `write_event` records."""
-        if kind not in self._events:
-            raise ValueError(f"unknown event kind {kind!r}; expected one of {list(self._events)}")
 
     def write_image(self, t_s: float, camera_name: str, image: bytes, format: str) -> None:
         """Records a compressed camera frame (``format`` jpeg, png, webp or avif).

@@ -277,7 +277,7 @@ def test_a_shard_whose_recorder_dies_stops_and_its_episode_is_recovered_on_resta
         episode_id = first.by_id["s00-r000"].episode_id
         # 6 s: a chunk spans at most 5 s of episode, so the first one reaches the disk.
         first.run(max_ticks=first.tick + round(6.0 / first.period_s))
-        recorder_pid = first._recorder.pid
+        recorder_pid = first.recorder_pid
         assert recorder_pid is not None
         os.kill(recorder_pid, signal.SIGKILL)
         with pytest.raises(RecorderDied):
@@ -395,6 +395,7 @@ def test_shards_tick_on_one_grid_each_at_its_own_phase(
         try:
             first = other._first_tick_time()
             on_monotonic = first - time.perf_counter() + time.monotonic()
+            # The next grid point: at most one period plus the largest phase here (3/4) away.
             assert 0 < first - time.perf_counter() <= other.period_s * 1.76
             phase = (on_monotonic / other.period_s) % 1.0
             assert min(abs(phase - tick_phase(number)), 1 - abs(phase - tick_phase(number))) < 0.02

@@ -60,11 +60,11 @@ def test_step_advances_every_robot_by_one_control_period() -> None:
     for _ in range(5):
         world.step()
     assert [world.time_s(i) for i in range(3)] == pytest.approx([0.1] * 3)
-    frames = world.frames()
-    for i in range(3):
+    batch = world.frame_batch([2, 0, 1])
+    for row, i in enumerate([2, 0, 1]):
         single = world.frame(i)
         for field in ("qpos", "ee_pos", "object_pos", "target_quat"):
-            assert np.array_equal(getattr(frames[i], field), getattr(single, field))
+            assert np.array_equal(getattr(batch.frame(row), field), getattr(single, field))
 
 
 def test_reset_is_reproducible_per_seed_and_robots_are_independent() -> None:
