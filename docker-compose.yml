@@ -1,10 +1,11 @@
 # Production-shaped dfactory: PostgreSQL, Redis, the API, a Celery worker, two fleet shards and
 # a 3D viewer.
-# Set DFACTORY_SECRET_KEY and POSTGRES_PASSWORD in the environment or an .env file first.
+# Set DFACTORY_SECRET_KEY, POSTGRES_PASSWORD and REDIS_PASSWORD in the environment or an .env
+# file first. Every long-running service restarts when it dies (unless stopped by hand).
 x-dfactory-env: &dfactory-env
   DFACTORY_ENVIRONMENT: production
   DFACTORY_DATABASE_URL: postgresql+psycopg://dfactory:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/dfactory
-  DFACTORY_REDIS_URL: redis://redis:6379/0
+  DFACTORY_REDIS_URL: redis://:${REDIS_PASSWORD:?set REDIS_PASSWORD}@redis:6379/0
   DFACTORY_STORAGE_DIR: /data
   DFACTORY_SECRET_KEY: ${DFACTORY_SECRET_KEY:?set DFACTORY_SECRET_KEY}
   DFACTORY_FLEET_ROBOTS: "50"
@@ -13,6 +14,7 @@ x-dfactory-env: &dfactory-env
 services:
   postgres:
     image: postgres:16
+    restart: unless-stopped
     environment:
       POSTGRES_USER: dfactory
       POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}
@@ -27,17 +29,26 @@ services:
 
   redis:
     image: redis:7
-    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec"]
+    restart: unless-stopped
+    environment:
+      REDIS_PASSWORD: ${REDIS_PASSWORD:?set REDIS_PASSWORD}
+    # The password comes from the environment, so it is in neither the image nor the file.
+    command:
+      - sh
+      - -c
+      - exec redis-server --appendonly yes --appendfsync everysec --requirepass "$$REDIS_PASSWORD"
     volumes:
       - redis-data:/data
     healthcheck:
-      test: ["CMD", "redis-cli", "ping"]
+      test: ["CMD-SHELL", "REDISCLI_AUTH=\"$$REDIS_PASSWORD\" redis-cli ping | grep -q PONG"]
       interval: 5s
       timeout: 3s
       retries: 20
 
   migrate:
     build: .
+    # Runs once; retried only if it fails (the database may still be starting).
+    restart: on-failure
     command: ["migrate"]
     environment: *dfactory-env
     depends_on:
@@ -45,6 +56,7 @@ services:
 
   api:
     build: .
+    restart: unless-stopped
     command: ["api", "--host", "0.0.0.0", "--port", "8000"]
     environment: *dfactory-env
     ports:
@@ -62,6 +74,7 @@ services:
 
   worker:
     build: .
+    restart: unless-stopped
     command: ["worker", "--concurrency", "2"]
     environment: *dfactory-env
     volumes:
@@ -77,6 +90,7 @@ services:
 
   fleet-0:
     build: .
+    restart: unless-stopped
     command: ["fleet", "--robots", "50", "--shard", "0"]
     environment: *dfactory-env
     volumes:
@@ -91,6 +105,7 @@ services:
 
   fleet-1:
     build: .
+    restart: unless-stopped
     command: ["fleet", "--robots", "50", "--shard", "1"]
     environment: *dfactory-env
     volumes:
@@ -107,6 +122,7 @@ services:
   # checks their session and signs a ticket the viewer verifies.
   viewer:
     build: .
+    restart: unless-stopped
     command: ["viewer", "--host", "0.0.0.0", "--port", "8100", "--url", "ws://viewer:8100"]
     environment: *dfactory-env
     depends_on:

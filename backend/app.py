@@ -12,8 +12,10 @@ import redis.asyncio as aioredis
 from fastapi import FastAPI
 from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.concurrency import run_in_threadpool
 
 from backend import __version__
+from backend.auth.dependencies import RoleGuard
 from backend.auth.router import router as auth_router
 from backend.config import Settings, get_settings
 from backend.datasets.router import router as datasets_router
@@ -21,10 +23,15 @@ from backend.db import make_engine, make_session_factory
 from backend.episodes.ingest import EventConsumer
 from backend.episodes.router import router as episodes_router
 from backend.fleet.router import router as fleet_router
+from backend.health.monitor import HealthMonitor
 from backend.health.router import router as health_router
 from backend.jobs.router import router as jobs_router
+from backend.kit.body_limit import BodyLimitMiddleware
 from backend.kit.errors import install_error_handlers
+from backend.kit.openapi import document_errors
+from backend.kit.ratelimit import ConcurrencyGate
 from backend.kit.redis import connect
+from backend.kit.security_headers import API_DOCS_POLICY, SecurityHeaders
 from backend.queue.matcher import Matcher
 from backend.queue.router import router as queue_router
 from backend.queue.signals import notify_user
@@ -52,16 +59,22 @@ API_ROUTERS = (
 
 
 def notify_tutor(client: redis.Redis, kind: str, body: dict[str, Any]) -> None:
-    """Tell the tutor's socket that their episode started or was registered."""
-    tutor = body.get("tutor_id")
-    if tutor is None or kind not in ("episode_started", "episode_finished"):
+    """Tell the tutor's socket that their episode started, was registered or was recovered
+    (its shard died while it recorded; the file holds what was recorded until then)."""
+    statuses = {
+        "episode_started": "started",
+        "episode_finished": "finished",
+        "episode_recovered": "recovered",
+    }
+    tutor = body.get("tutor_id") or (body.get("metadata") or {}).get("tutor")
+    if not tutor or kind not in statuses:
         return
     notify_user(
         client,
         int(tutor),
         {
             "type": "episode",
-            "status": "started" if kind == "episode_started" else "finished",
+            "status": statuses[kind],
             "episode_id": body.get("episode_id"),
             "outcome": body.get("outcome"),
         },
@@ -83,6 +96,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.celery = make_celery(settings.require_redis_url())
         app.state.aioredis = aioredis.Redis.from_url(settings.require_redis_url())
         app.state.hub = Hub(settings.require_redis_url())
+        app.state.password_gate = ConcurrencyGate(
+            settings.login_hash_slots, settings.login_hash_wait_s, what="password checks"
+        )
         await app.state.hub.start()
         app.state.matcher = Matcher(app.state.redis, app.state.session_factory, settings)
         app.state.matcher.start()
@@ -94,9 +110,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             listener=lambda kind, body: notify_tutor(app.state.redis, kind, body),
         )
         app.state.events.start()
+        # The first report is ready before the first request; the monitor refreshes it.
+        app.state.health = HealthMonitor(settings)
+        await run_in_threadpool(app.state.health.probe)
+        app.state.health.start()
         try:
             yield
         finally:
+            app.state.health.stop()
             app.state.events.stop()
             app.state.matcher.stop()
             await app.state.hub.close()
@@ -109,10 +130,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         description="Backend of a robot data factory: fleet, teleop, episodes, labels, jobs.",
         lifespan=lifespan,
+        # /docs and /redoc are pages of backend/webui with vendored assets (no CDN).
+        docs_url=None,
+        redoc_url=None,
     )
     install_error_handlers(app)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    # Pages with their own needs set their own policy (the viewer's client does).
+    app.add_middleware(
+        SecurityHeaders, policies={"/docs": API_DOCS_POLICY, "/redoc": API_DOCS_POLICY}
+    )
     for router in (*API_ROUTERS, teleop_ws_router, viewer_client_router, pages_router):
         app.include_router(router)
+    document_errors(app, API_ROUTERS, RoleGuard)
 
     if WEBUI_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=WEBUI_DIR), name="static")

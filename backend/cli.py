@@ -7,11 +7,12 @@ import json
 import os
 import sys
 from collections.abc import Callable
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from backend.benchcli import bench_app
+from backend.config import Settings
 from backend.preflight import PreflightError, check_database, check_port, check_redis, load_settings
 
 app = typer.Typer(
@@ -37,6 +38,18 @@ def up() -> None:
     except PreflightError as exc:
         _fail(exc)
     raise typer.Exit(run_stack(settings))
+
+
+def forwarded_header_options(settings: Settings) -> dict[str, Any]:
+    """uvicorn options: ``X-Forwarded-For``/``-Proto`` count only from DFACTORY_TRUSTED_PROXIES.
+
+    uvicorn by itself believes them from 127.0.0.1 (or ``$FORWARDED_ALLOW_IPS``), so any
+    local client could name its own address and dodge the per-address login limit.
+    """
+    return {
+        "proxy_headers": bool(settings.trusted_proxies),
+        "forwarded_allow_ips": list(settings.trusted_proxies),
+    }
 
 
 @app.command()
@@ -71,6 +84,7 @@ def api(
         # A tutor gets 30+ small states a second; deflating each costs the API more CPU than
         # the bytes it saves (docs/protocol.md).
         ws_per_message_deflate=False,
+        **forwarded_header_options(settings),
     )
 
 
@@ -290,8 +304,13 @@ def info() -> None:
         settings = load_settings()
     except PreflightError as exc:
         _fail(exc)
+    from backend.kit.redis import redact_url
+
     shown = settings.model_dump(mode="json")
     shown["secret_key"] = "***"
+    # URLs may carry passwords (the embedded Redis's always does).
+    shown["redis_url"] = redact_url(settings.require_redis_url())
+    shown["database_url"] = redact_url(settings.database_url)
     checks: dict[str, str] = {}
     probes: tuple[tuple[str, Callable[[], None]], ...] = (
         ("database", lambda: check_database(settings)),

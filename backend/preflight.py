@@ -7,7 +7,7 @@ from sqlalchemy import text
 
 from backend.config import Settings
 from backend.db import make_engine
-from backend.kit.redis import connect, port_is_free
+from backend.kit.redis import connect, port_is_free, redact_url
 
 
 class PreflightError(Exception):
@@ -44,8 +44,8 @@ def check_redis(url: str) -> None:
         client.ping()
     except Exception as exc:
         raise PreflightError(
-            f"cannot reach Redis at {url} ({exc}); check DFACTORY_REDIS_URL or unset it "
-            "to let `dfactory up` start an embedded Redis"
+            f"cannot reach Redis at {redact_url(url)} ({exc}); check DFACTORY_REDIS_URL or "
+            "unset it to let `dfactory up` start an embedded Redis"
         ) from None
     finally:
         client.close()

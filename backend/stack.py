@@ -2,8 +2,14 @@
 
 Starts an embedded Redis (unless ``DFACTORY_REDIS_URL`` is set), migrates, seeds, then runs
 the API, one Celery worker, the fleet shards and one 3D viewer as child processes, each in
-its own process group so stopping the stack leaves no orphan. A child that dies stops the
-stack with a non-zero status.
+its own process group so stopping the stack leaves no orphan.
+
+A child that dies after start-up is restarted, the others keep running: its process group is
+killed first (a Celery pool or a shard's recorder process may outlive their parent), then
+it is started again after a back-off that doubles from `RESTART_DELAY_S` to
+`MAX_RESTART_DELAY_S` and starts over once a child has run `HEALTHY_AFTER_S`. Each restart
+is one line on stderr. Only Ctrl-C or SIGTERM stops the stack; a child dying during
+start-up stops it too, since that is a configuration problem a restart would only repeat.
 """
 
 from __future__ import annotations
@@ -14,22 +20,47 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
 
 from backend.config import VAR_DIR, Settings
-from backend.kit.redis import start_redis_server
+from backend.kit.redis import redact_url, start_redis_server
 from backend.preflight import PreflightError, check_database, check_port, check_redis
 
 STOP_GRACE_S = 10.0
+RESTART_DELAY_S = 0.5
+MAX_RESTART_DELAY_S = 30.0
+# A child that ran this long before dying is restarted at once again (back-off reset).
+HEALTHY_AFTER_S = 60.0
+SUPERVISE_PERIOD_S = 0.25
 
 
 @dataclass
 class Child:
+    """One supervised process.
+
+    Attributes:
+        name: how the operator reads it ("fleet shard 0").
+        launch: starts the process (again); returns it running.
+        proc: the current process.
+        started_at: monotonic time in [s] of the current process's start.
+        restarts: restarts since the child last ran `HEALTHY_AFTER_S`.
+        restart_at: monotonic time in [s] of the pending restart; None while it runs.
+    """
+
     name: str
+    launch: Callable[[], subprocess.Popen[bytes]]
     proc: subprocess.Popen[bytes]
+    started_at: float = field(default_factory=time.monotonic)
+    restarts: int = 0
+    restart_at: float | None = None
+
+    def restart_delay_s(self) -> float:
+        """Back-off before restart number ``restarts`` (1, 2, …): 0.5 s, 1 s, 2 s … 30 s."""
+        return min(MAX_RESTART_DELAY_S, RESTART_DELAY_S * 2.0 ** (self.restarts - 1))
 
 
 @dataclass
@@ -39,8 +70,13 @@ class Stack:
     stopping: bool = False
 
     def spawn(self, name: str, argv: list[str], env: dict[str, str]) -> Child:
-        proc = subprocess.Popen(argv, env=env, start_new_session=True)
-        child = Child(name, proc)
+        def launch() -> subprocess.Popen[bytes]:
+            return subprocess.Popen(argv, env=env, start_new_session=True)
+
+        return self.adopt(name, launch)
+
+    def adopt(self, name: str, launch: Callable[[], subprocess.Popen[bytes]]) -> Child:
+        child = Child(name, launch, launch())
         self.children.append(child)
         return child
 
@@ -58,6 +94,42 @@ class Stack:
 
     def first_dead(self) -> Child | None:
         return next((c for c in self.children if c.proc.poll() is not None), None)
+
+    def supervise_once(self, now_s: float | None = None) -> None:
+        """Schedule the restart of children that died; restart those whose back-off is over."""
+        now = time.monotonic() if now_s is None else now_s
+        for child in self.children:
+            if child.restart_at is None:
+                if child.proc.poll() is not None:
+                    # Whatever the dead leader left in its group (pool processes, a recorder)
+                    # goes too, so the new process starts alone, as on a fresh start.
+                    _signal_group(child.proc, signal.SIGKILL)
+                    self._schedule(child, now, f"exited with status {child.proc.returncode}")
+            elif now >= child.restart_at:
+                self._restart(child, now)
+
+    def _schedule(self, child: Child, now: float, what: str) -> None:
+        if now - child.started_at >= HEALTHY_AFTER_S:
+            child.restarts = 0
+        child.restarts += 1
+        delay = child.restart_delay_s()
+        child.restart_at = now + delay
+        _say(f"{child.name} {what}; restarting in {delay:.1f} s (restart {child.restarts})")
+
+    def _restart(self, child: Child, now: float) -> None:
+        child.restart_at = None
+        child.started_at = now
+        try:
+            child.proc = child.launch()
+        except (OSError, RuntimeError) as exc:
+            # A launch that fails counts as a death at once: the next try waits longer.
+            self._schedule(child, now, f"did not start ({exc})")
+            return
+        _say(f"{child.name} started again (pid {child.proc.pid})")
+
+
+def _say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
 
 def _signal_group(proc: subprocess.Popen[bytes], sig: int) -> None:
@@ -94,7 +166,7 @@ def wait_healthy(stack: Stack, url: str, timeout_s: float) -> dict[str, object]:
 
 
 def run_stack(settings: Settings, *, health_timeout_s: float = 90.0) -> int:
-    """Bring the stack up and supervise it until a signal or a child's death."""
+    """Bring the stack up and supervise it until Ctrl-C or SIGTERM."""
     from backend import migrate
     from backend.db import make_engine, make_session_factory, session_scope
     from backend.seed import ensure_first_admin, seed_tasks
@@ -110,20 +182,27 @@ def run_stack(settings: Settings, *, health_timeout_s: float = 90.0) -> int:
         check_port(settings.host, settings.port)
         redis_url = settings.redis_url
         if redis_url is None:
-            check_port("127.0.0.1", settings.embedded_redis_port, "DFACTORY_EMBEDDED_REDIS_PORT")
-            proc = start_redis_server(settings.embedded_redis_port, VAR_DIR / "redis")
-            stack.children.append(Child("redis", proc))
+            port = settings.embedded_redis_port
+            check_port("127.0.0.1", port, "DFACTORY_EMBEDDED_REDIS_PORT")
+            password = settings.embedded_redis_password()
+            stack.adopt(
+                "redis",
+                lambda: start_redis_server(port, VAR_DIR / "redis", password=password),
+            )
             redis_url = settings.require_redis_url()
-            print(f"redis      embedded on {redis_url}", flush=True)
+            print(
+                f"redis      embedded on {redact_url(redis_url)} (password in var/redis_password)",
+                flush=True,
+            )
         check_redis(redis_url)
         env["DFACTORY_REDIS_URL"] = redis_url
         check_database(settings)
         migrate.upgrade(settings.database_url)
         engine = make_engine(settings.database_url)
-        password = None
+        admin_password = None
         for db in session_scope(make_session_factory(engine)):
             seed_tasks(db)
-            password = ensure_first_admin(db)
+            admin_password = ensure_first_admin(db)
         engine.dispose()
         Path(settings.storage_dir).mkdir(parents=True, exist_ok=True)
 
@@ -140,21 +219,17 @@ def run_stack(settings: Settings, *, health_timeout_s: float = 90.0) -> int:
         url = f"http://{settings.host}:{settings.port}"
         wait_healthy(stack, url, health_timeout_s)
         print(f"\ndfactory is up: {url}   (API docs: {url}/docs)", flush=True)
-        if password is not None:
-            print(f"first admin login: admin / {password}   (shown once; change it)", flush=True)
+        if admin_password is not None:
+            print(
+                f"first admin login: admin / {admin_password}   (shown once; change it)",
+                flush=True,
+            )
         else:
             print("log in with an existing account (create one: dfactory user create)", flush=True)
         print("Ctrl-C stops every process.", flush=True)
         while True:
-            dead = stack.first_dead()
-            if dead is not None:
-                print(
-                    f"{dead.name} exited with status {dead.proc.returncode}; stopping the stack",
-                    file=sys.stderr,
-                    flush=True,
-                )
-                return 1
-            time.sleep(0.5)
+            stack.supervise_once()
+            time.sleep(SUPERVISE_PERIOD_S)
     except PreflightError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2

@@ -62,10 +62,17 @@ from sim_fleet.collector import freeze_long_lived
 from sim_fleet.frames import RobotFrame
 from sim_fleet.recording import recover_partials
 from sim_fleet.recording.process import RecorderDied, RecorderProcess, RemoteEpisode
+from sim_fleet.recording.storage import fsync_directory
 from sim_fleet.resp import Endpoint, PubSubSocket
 from sim_fleet.resp import publish as resp_publish
 from sim_fleet.robot import teleop_mapping
-from sim_fleet.robot.commands import InvalidCommandError, RobotCommand, parse_command
+from sim_fleet.robot.commands import (
+    InvalidCommandError,
+    RobotCommand,
+    checked_array,
+    parse_command,
+    unit_quaternions,
+)
 from sim_fleet.tasks.base import TaskProgress
 from sim_fleet.tasks.registry import UnknownTaskError, get_task
 from sim_fleet.world import World
@@ -90,6 +97,8 @@ CONTROL_SWEEP_HZ = 5.0
 HEARTBEAT_PERIOD_S = 1.0
 # Next to an episode file whose ``episode_finished`` Redis does not have yet.
 PENDING_EVENT_SUFFIX = ".event.json"
+# Command sequence numbers the shard takes (the API bounds them lower, to 2^53).
+MAX_SEQ = 2**63
 OUTCOMES = ("success", "failure", "discard")
 
 
@@ -393,21 +402,23 @@ class Shard:
             slot.rejected += 1
             slot.last_error = "command for a session that does not own this robot"
             return
-        seq = int(payload.get("seq", -1))
-        if seq <= slot.last_seq:
-            return  # stale: latest wins
         try:
-            command = self._to_robot_command(slot, payload)
-            if command is not None:
-                self.world.apply_command(slot.index, command)
+            seq, t_client = _seq_and_client_time(payload)
+            if seq <= slot.last_seq:
+                return  # stale: latest wins
+            command, hand = self._to_robot_command(slot, payload)
+            self.world.apply_command(slot.index, command)
         except (InvalidCommandError, KeyError, TypeError, ValueError) as exc:
             slot.rejected += 1
             slot.last_error = str(exc)
             return
+        # Only an applied command moves the clutch mapping on: a refused one leaves no trace.
+        if hand is not None:
+            slot.hand = hand
         if slot.state == "hold":
             slot.state = slot.mode if slot.mode == "policy" else "teleop"
         slot.last_seq = seq
-        slot.last_client_t = float(payload.get("t_client", 0.0))
+        slot.last_client_t = t_client
         slot.fresh_command = True
         t_api = payload.get("t_api")
         if isinstance(t_api, float):
@@ -431,39 +442,45 @@ class Shard:
             recorder.write_command(t_s, seq, session or "", arrived_s, body)
         self._commands_to_record.clear()
 
-    def _to_robot_command(self, slot: RobotSlot, payload: dict[str, Any]) -> RobotCommand | None:
-        """Turn a bus command into a robot command.
+    def _to_robot_command(
+        self, slot: RobotSlot, payload: dict[str, Any]
+    ) -> tuple[RobotCommand, list[teleop_mapping.TeleopState | None] | None]:
+        """Turn a bus command into a robot command, checked in full; changes nothing.
 
         Kinds: ``target`` (absolute pos/quat/gripper/joints), ``delta`` (dpos (2, 3) in [m]
         added to the current targets) and ``hand`` (operator hand poses mapped one-to-one
         through the clutch mapping of `teleop_mapping`).
+
+        Returns:
+            The command, and for ``hand`` the clutch mapping states it leads to (the caller
+            keeps them once the command is applied), else None.
+
+        Raises:
+            InvalidCommandError: with the reason (also KeyError for a missing field).
         """
         kind = payload.get("kind", "target")
         body = {
             k: payload[k] for k in ("pos", "quat", "gripper", "joints", "active") if k in payload
         }
         if kind == "target":
-            return parse_command(body)
+            return parse_command(body), None
         controller = self.world.controller
         if kind == "delta":
-            dpos = np.asarray(payload["dpos"], dtype=float)
-            if dpos.shape != (2, 3) or not np.all(np.isfinite(dpos)):
-                raise InvalidCommandError("dpos: expected finite numbers of shape (2, 3)")
+            dpos = checked_array("dpos", payload["dpos"], (2, 3))
             body["pos"] = controller.target_pos[slot.index] + dpos
-            return parse_command(body)
+            return parse_command(body), None
         if kind == "hand":
-            hand_pos = np.asarray(payload["hand_pos"], dtype=float)
-            hand_quat = np.asarray(payload["hand_quat"], dtype=float)
-            clutch = np.asarray(payload.get("clutch", [False, False]), dtype=bool)
-            if hand_pos.shape != (2, 3) or hand_quat.shape != (2, 4) or clutch.shape != (2,):
-                raise InvalidCommandError("hand_pos (2, 3), hand_quat (2, 4), clutch (2,) expected")
-            if not (np.all(np.isfinite(hand_pos)) and np.all(np.isfinite(hand_quat))):
-                raise InvalidCommandError("hand pose contains a non-finite number")
+            hand_pos = checked_array("hand_pos", payload["hand_pos"], (2, 3))
+            hand_quat = unit_quaternions(
+                "hand_quat", checked_array("hand_quat", payload["hand_quat"], (2, 4))
+            )
+            clutch = checked_array("clutch", payload.get("clutch", [False, False]), (2,), bool)
             targets_pos = controller.target_pos[slot.index].copy()
             targets_quat = controller.target_quat[slot.index].copy()
+            states = list(slot.hand)
             for arm in range(2):
-                hand = _pose(hand_pos[arm], hand_quat[arm] / np.linalg.norm(hand_quat[arm]))
-                state = slot.hand[arm]
+                hand = _pose(hand_pos[arm], hand_quat[arm])
+                state = states[arm]
                 if state is None:
                     state = teleop_mapping.begin(hand, _pose(targets_pos[arm], targets_quat[arm]))
                 state = (
@@ -471,12 +488,12 @@ class Shard:
                     if clutch[arm]
                     else teleop_mapping.clutch_up(state, hand)
                 )
-                slot.hand[arm] = state
+                states[arm] = state
                 targets_pos[arm], targets_quat[arm] = teleop_mapping.pose_parts(
                     teleop_mapping.robot_target(state, hand)
                 )
             body["pos"], body["quat"] = targets_pos, targets_quat
-            return parse_command(body)
+            return parse_command(body), states
         raise InvalidCommandError(f"unknown command kind {kind!r}; expected target, delta or hand")
 
     def _read_control(self, streams: dict[str, str]) -> None:
@@ -515,30 +532,51 @@ class Shard:
             rid = stream.split(":")[1]
             for entry_id, fields in entries:
                 if fields:
-                    try:
-                        kind, body = bus.decode_control(fields)
-                        self._apply_control(self.by_id[rid], kind, body)
-                    except (
-                        KeyError,
-                        ValueError,
-                        TypeError,
-                        UnknownTaskError,
-                        CameraRequestError,
-                    ) as exc:
-                        self._emit("fault", robot_id=rid, reason=f"bad control request: {exc}")
-                    except Exception as exc:  # one bad request must not stop the other robots
-                        log.exception("control request on %s failed", rid)
-                        self._emit("fault", robot_id=rid, reason=f"control request failed: {exc}")
+                    self._apply_control_safely(rid, fields)
                 writes.xack(stream, "shard", entry_id)
+
+    def _apply_control_safely(self, rid: str, fields: dict[bytes, bytes]) -> None:
+        """Apply one control request; a failure becomes a ``fault`` event, never an exception.
+
+        A refused request (bad fields, unknown task: checked before anything changes) leaves
+        the robot as it was. A request that failed while it changed the robot leaves it in
+        state ``fault``: it takes no commands and no tutor until a ``reset`` (which the API
+        sends when it reads the event) or an ``assign``/``release``.
+        """
+        kind: str | None = None
+        slot = self.by_id.get(rid)
+        try:
+            kind, body = bus.decode_control(fields)
+            if slot is None:
+                raise KeyError(f"no robot {rid!r} in shard {self.shard}")
+            self._apply_control(slot, kind, body)
+            return
+        except (KeyError, ValueError, TypeError, UnknownTaskError, CameraRequestError) as exc:
+            reason = f"bad control request: {exc}"
+        except Exception as exc:  # one bad request must not stop the other robots
+            log.exception("control request on %s failed", rid)
+            reason = f"control request failed: {exc}"
+            if slot is not None:
+                slot.state = "fault"
+        if slot is not None and slot.state == "resetting":
+            slot.state = "fault"  # a reset that did not complete: the physics state is unknown
+        if slot is not None:
+            # Before the event: whoever reads the event finds the registry already saying so.
+            writes = self._writes if self._writes is not None else self.client
+            writes.hset(bus.ROBOTS_KEY, slot.robot_id, self._registry_entry(slot))
+        self._emit_fault(rid, reason, request=kind, state=slot.state if slot else None)
+
+    def _emit_fault(self, rid: str, reason: str, **fields: Any) -> None:
+        """A ``fault`` event: the robot, what went wrong, when (Unix time in [s])."""
+        self._emit("fault", robot_id=rid, reason=reason, at=time.time(), **fields)
 
     def _apply_control(self, slot: RobotSlot, kind: str, body: dict[str, Any]) -> None:
         if kind == "assign":
-            task = body["task"]
-            get_task(task)
+            task, seed = _layout(body["task"], body.get("seed", self._new_seed()))
             self._end_if_recording(slot, "failure", "reassigned")
             slot.session, slot.tutor_id = body.get("session"), body.get("tutor_id")
             slot.mode = body.get("mode", "teleop")
-            self._reset(slot, task, int(body.get("seed", self._new_seed())))
+            self._reset(slot, task, seed)
         elif kind == "release":
             self._end_if_recording(slot, "failure", "released")
             slot.session, slot.tutor_id = None, None
@@ -546,6 +584,8 @@ class Shard:
         elif kind == "start_episode":
             if slot.session is None or body.get("session") != slot.session:
                 raise ValueError("start_episode for a session that does not own the robot")
+            if slot.state == "fault":
+                raise ValueError("start_episode on a robot in fault; reset it first")
             self._end_if_recording(slot, "failure", "restarted")
             self._start_episode(slot, body.get("episode_id") or uuid.uuid4().hex)
         elif kind == "stop_episode":
@@ -566,9 +606,12 @@ class Shard:
                 slot.markers.append(marker)
                 slot.recorder.write_event(marker["t_s"], "subtask", marker)
         elif kind == "reset":
-            self._end_if_recording(slot, "failure", "reset")
-            self._reset(slot, body.get("task", slot.task), int(body.get("seed", self._new_seed())))
+            task, seed = _layout(body.get("task", slot.task), body.get("seed", self._new_seed()))
+            self._end_if_recording(slot, "failure", body.get("reason") or "reset")
+            self._reset(slot, task, seed)
         elif kind == "hold":
+            if slot.state == "fault":
+                raise ValueError("hold on a robot in fault; reset it first")
             # Targets at the measured pose: the arms stop where they are.
             frame = self.world.frame(slot.index)
             self.world.apply_command(slot.index, RobotCommand(pos=frame.ee_pos, quat=frame.ee_quat))
@@ -593,9 +636,18 @@ class Shard:
     # ------------------------------------------------------------------ episodes
 
     def _reset(self, slot: RobotSlot, task: str | None, seed: int) -> None:
+        """Home pose, the task's layout from ``seed``, state ``idle`` (also out of ``fault``).
+
+        Raises:
+            Whatever the physics reset raised; the robot is then in state ``fault``.
+        """
         slot.state = "resetting"
         slot.task, slot.seed = task, seed
-        self.world.reset(slot.index, task, seed)
+        try:
+            self.world.reset(slot.index, task, seed)
+        except Exception:
+            slot.state = "fault"
+            raise
         slot.hand = [None, None]
         slot.last_seq = -1
         slot.state = "idle"
@@ -655,6 +707,7 @@ class Shard:
             "episode_id": episode_id,
             "robot_id": slot.robot_id,
             "task": slot.task,
+            "seed": slot.seed,
             "tutor_id": slot.tutor_id,
             "session": slot.session,
             "mode": slot.mode,
@@ -678,7 +731,7 @@ class Shard:
             except Exception as exc:  # the file stays .partial and is recovered on restart
                 log.error("finishing episode %s failed: %s", episode_id, exc)
                 with contextlib.suppress(redis.RedisError):
-                    self._emit("fault", robot_id=fields["robot_id"], reason=f"finish failed: {exc}")
+                    self._emit_fault(str(fields["robot_id"]), f"finish failed: {exc}")
                 return
             recorded = finished.file
             event = {
@@ -702,10 +755,7 @@ class Shard:
         registered even if Redis was down or the shard died in between. The registry applies
         events by episode id, so one emitted twice is harmless.
         """
-        pending = path.with_name(path.name + PENDING_EVENT_SUFFIX)
-        tmp = pending.with_name(pending.name + ".tmp")
-        tmp.write_bytes(orjson.dumps(event))
-        os.replace(tmp, pending)
+        pending = write_pending_event(path, event)
         deadline = time.monotonic() + self.emit_retry_s
         delay = 0.05
         while True:
@@ -731,9 +781,9 @@ class Shard:
             if slot.episode_started_tick == self.tick:
                 continue  # the state predates the control phase that reset this robot
             if not finite[slot.index]:
-                self._emit("fault", robot_id=slot.robot_id, reason="physics diverged")
                 self._finish_episode(slot, "failure", reason="physics diverged")
                 self._reset(slot, slot.task, self._new_seed())
+                self._emit_fault(slot.robot_id, "physics diverged", state=slot.state)
                 continue
             rows.append(slot.index)
             episode_ids.append(slot.recorder.episode_id)
@@ -916,10 +966,12 @@ class Shard:
         return status
 
     def _registry_entry(self, slot: RobotSlot) -> bytes:
+        # A robot nobody holds has no task, whatever its workcell was last laid out for.
+        busy = slot.session is not None or slot.episode_id is not None
         return bus.encode_registry_entry(
             self.shard,
             slot.state,
-            slot.task,
+            slot.task if busy else None,
             session=slot.session,
             episode_id=slot.episode_id,
             mode=slot.mode,
@@ -937,6 +989,60 @@ class Shard:
             maxlen=bus.EVENTS_MAXLEN,
             approximate=True,
         )
+
+
+def _layout(task: Any, seed: Any) -> tuple[str | None, int]:
+    """A reset's task name (None parks the objects) and layout seed, checked before use.
+
+    Raises:
+        UnknownTaskError: listing the valid task names.
+        ValueError: a seed that is not a non-negative integer.
+    """
+    if task is not None:
+        get_task(task)
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise ValueError(f"seed: expected a non-negative integer, got {seed!r:.40}")
+    return task, seed
+
+
+def write_pending_event(path: Path, event: dict[str, Any]) -> Path:
+    """Write ``event`` next to the episode file at ``path`` as ``<file>.event.json``, durably.
+
+    The file is fsynced before it is renamed into place and the folder after, so after a
+    crash or power loss the pending event is either whole or absent, never empty or torn
+    (a rename can reach the disk before the data it names).
+
+    Returns:
+        The pending event's path.
+    """
+    pending = path.with_name(path.name + PENDING_EVENT_SUFFIX)
+    tmp = pending.with_name(pending.name + ".tmp")
+    with tmp.open("wb") as file:
+        file.write(orjson.dumps(event))
+        file.flush()
+        os.fsync(file.fileno())
+    os.replace(tmp, pending)
+    fsync_directory(pending.parent)
+    return pending
+
+
+def _seq_and_client_time(payload: dict[str, Any]) -> tuple[int, float]:
+    """A bus command's ``seq`` (an integer in [0, 2^63)) and ``t_client`` in [ms] (finite).
+
+    Raises:
+        InvalidCommandError: naming the field.
+    """
+    seq = payload.get("seq")
+    if not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq < MAX_SEQ:
+        raise InvalidCommandError(f"seq: expected an integer in [0, 2^63), got {seq!r:.40}")
+    raw = payload.get("t_client", 0.0)
+    t_client = math.nan
+    if isinstance(raw, int | float) and not isinstance(raw, bool):
+        with contextlib.suppress(OverflowError):  # an integer beyond the float range
+            t_client = float(raw)
+    if not math.isfinite(t_client):
+        raise InvalidCommandError(f"t_client: expected a finite number in [ms], got {raw!r:.40}")
+    return seq, t_client
 
 
 def _stream_entries(reply: Any) -> list[tuple[str, list[tuple[bytes, dict[bytes, bytes]]]]]:

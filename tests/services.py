@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import pwd
+import secrets
 import shutil
 import subprocess
 import tempfile
@@ -21,10 +22,12 @@ from backend.kit.redis import free_port, start_redis_server
 
 @contextlib.contextmanager
 def redis_server(data_dir: Path) -> Iterator[str]:
+    """A Redis with a password, as `dfactory up` runs it; yields its URL (password included)."""
     port = free_port()
-    proc = start_redis_server(port, data_dir)
+    password = secrets.token_urlsafe(24)
+    proc = start_redis_server(port, data_dir, password=password)
     try:
-        yield f"redis://127.0.0.1:{port}/0"
+        yield f"redis://:{password}@127.0.0.1:{port}/0"
     finally:
         proc.terminate()
         proc.wait(timeout=10)
@@ -107,11 +110,17 @@ class ApiServer:
 
     def __init__(self, settings: Settings) -> None:
         from backend.app import create_app
+        from backend.cli import forwarded_header_options
 
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
+        # Forwarded headers are handled as `dfactory api` handles them.
         config = uvicorn.Config(
-            create_app(settings), host="127.0.0.1", port=self.port, log_level="warning"
+            create_app(settings),
+            host="127.0.0.1",
+            port=self.port,
+            log_level="warning",
+            **forwarded_header_options(settings),
         )
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)

@@ -70,3 +70,24 @@ def test_services_have_health_checks_and_volumes() -> None:
     assert {"postgres-data", "episodes"} <= set(compose["volumes"])
     dockerfile = (ROOT / "Dockerfile").read_text()
     assert 'ENTRYPOINT ["dfactory"]' in dockerfile
+
+
+def test_services_restart_when_they_die() -> None:
+    services = _compose()["services"]
+    assert isinstance(services, dict)
+    policies = {name: svc.get("restart") for name, svc in services.items()}
+    # One-shot migrations retry only a failure; everything else runs until stopped by hand.
+    assert policies.pop("migrate") == "on-failure"
+    assert policies and set(policies.values()) == {"unless-stopped"}, policies
+
+
+def test_redis_requires_the_password_every_process_is_given() -> None:
+    compose = _compose()
+    env = compose["x-dfactory-env"]
+    assert isinstance(env, dict)
+    assert env["DFACTORY_REDIS_URL"].startswith("redis://:${REDIS_PASSWORD:?")
+    redis_service = compose["services"]["redis"]  # type: ignore[index]
+    command = " ".join(redis_service["command"])
+    assert '--requirepass "$$REDIS_PASSWORD"' in command
+    assert redis_service["environment"]["REDIS_PASSWORD"].startswith("${REDIS_PASSWORD:?")
+    assert "REDISCLI_AUTH" in " ".join(redis_service["healthcheck"]["test"])

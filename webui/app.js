@@ -1,6 +1,16 @@
 // Landing page: sign-in, where each role goes next, and a live view of /api/health.
 
-import { api, hasRole, renderNav } from './js/api.js';
+import { api, destinations, errorText, renderNav } from './js/api.js';
+
+// A component's detail as text: "key: value · key: value", never raw JSON.
+function detailText(detail) {
+  if (detail === null || detail === undefined) return '';
+  if (Array.isArray(detail)) return detail.map(detailText).join(', ');
+  if (typeof detail !== 'object') return String(detail);
+  return Object.entries(detail)
+    .map(([key, value]) => `${key.replaceAll('_', ' ')}: ${detailText(value)}`)
+    .join(' · ');
+}
 
 async function refreshHealth() {
   const body = document.querySelector('#health tbody');
@@ -13,18 +23,11 @@ async function refreshHealth() {
       const cell = row.insertCell();
       cell.textContent = comp.status;
       cell.className = comp.status;
-      row.insertCell().textContent = comp.detail ? JSON.stringify(comp.detail) : '';
+      row.insertCell().textContent = detailText(comp.detail);
     }
   } catch (err) {
     body.innerHTML = '<tr><td class="failing">API unreachable</td></tr>';
   }
-}
-
-function destinations(user) {
-  const out = [];
-  if (hasRole(user, 'tutor')) out.push(['/tutor', 'Tutor home: queue, robot, my episodes']);
-  if (hasRole(user, 'supervisor')) out.push(['/robots', 'Robots: watch any robot in 3D']);
-  return out;
 }
 
 // Only same-site paths: a crafted ?next= must not send the user elsewhere.
@@ -37,7 +40,10 @@ function showHome(user) {
   renderNav(user);
   document.getElementById('login-panel').hidden = true;
   const list = document.getElementById('home-links');
-  list.replaceChildren(...destinations(user).map(([href, label]) => {
+  const links = destinations(user);
+  document.getElementById('home-title').textContent = `Welcome, ${user.display_name || user.username}`;
+  document.getElementById('home-none').hidden = links.length > 0;
+  list.replaceChildren(...links.map(([href, , label]) => {
     const li = document.createElement('li');
     const a = document.createElement('a');
     a.href = href;
@@ -70,7 +76,7 @@ document.getElementById('login-form').addEventListener('submit', async (event) =
     if (target) location.assign(target);
     else showHome(user);
   } catch (err) {
-    error.textContent = err.message;
+    error.textContent = errorText(err);
   }
 });
 

@@ -8,6 +8,9 @@ broker, says whether a job still has to run (see ``backend.jobs.lifecycle``).
 A worker whose main process is killed outright leaves its message unacknowledged until the
 broker's visibility timeout; the reconciler thread each worker runs (started on
 ``worker_ready``) re-queues such jobs as soon as their heartbeat goes stale.
+
+Each worker also writes a heartbeat of its own to Redis (`workers.heartbeat`), which is how
+the API's health check sees live workers without a broker round trip.
 """
 
 from __future__ import annotations
@@ -49,13 +52,20 @@ app = make_celery()
 
 @worker_ready.connect
 def _start_reconciler(sender: Any = None, **_: Any) -> None:
+    from workers.heartbeat import start_heartbeat
     from workers.reconciler import start_reconciler
 
+    # sender is the worker's consumer: its node name and the pool it drives.
+    name = str(getattr(sender, "hostname", None) or app.main)
+    concurrency = int(getattr(getattr(sender, "controller", None), "concurrency", 0) or 0)
+    start_heartbeat(str(app.conf.broker_url), name, concurrency)
     start_reconciler(app)
 
 
 @worker_shutdown.connect
 def _stop_reconciler(sender: Any = None, **_: Any) -> None:
+    from workers.heartbeat import stop_heartbeat
     from workers.reconciler import stop_reconciler
 
     stop_reconciler()
+    stop_heartbeat()

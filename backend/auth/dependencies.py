@@ -17,7 +17,8 @@ from sqlalchemy.orm import Session
 from starlette.requests import HTTPConnection
 
 from backend.auth import service
-from backend.auth.models import Role, User, UserSession
+from backend.auth.models import ApiToken, Role, User, UserSession
+from backend.auth.revocation import Credential
 from backend.dependencies import SessionDep
 from backend.kit.errors import Forbidden, NotAuthenticated
 
@@ -31,6 +32,17 @@ SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 class Principal:
     user: User
     session: UserSession | None  # None when authenticated by API token
+    token: ApiToken | None = None  # None when authenticated by session cookie
+
+    @property
+    def credential(self) -> Credential:
+        """What authenticated the request, for a socket to watch (``backend.auth.revocation``)."""
+        if self.session is not None:
+            return Credential(
+                self.user.id, session_id=self.session.id, expires_at=self.session.expires_at
+            )
+        assert self.token is not None
+        return Credential(self.user.id, token_id=self.token.id, expires_at=self.token.expires_at)
 
 
 def _bearer(request: HTTPConnection) -> str | None:
@@ -48,15 +60,13 @@ def resolve_principal(db: Session, request: HTTPConnection, *, check_csrf: bool)
     """Authenticate a request (HTTP or WebSocket handshake).
 
     Raises:
-        NotAuthenticated: no or invalid credentials (401).
+        NotAuthenticated: no, invalid, revoked or expired credentials (401).
         Forbidden: cookie session without a matching CSRF token on an unsafe method (403).
     """
-    token = _bearer(request)
-    if token is not None:
-        user = service.resolve_api_token(db, token)
-        if user is None:
-            raise NotAuthenticated("invalid or revoked API token")
-        return Principal(user=user, session=None)
+    bearer = _bearer(request)
+    if bearer is not None:
+        user, token = service.resolve_api_token(db, bearer)
+        return Principal(user=user, session=None, token=token)
     cookie = request.cookies.get(SESSION_COOKIE)
     if cookie:
         resolved = service.resolve_session(db, cookie)
@@ -79,6 +89,11 @@ def resolve_principal(db: Session, request: HTTPConnection, *, check_csrf: bool)
     )
 
 
+def _either(names: list[str]) -> str:
+    """``["a"]`` → "a", ``["a", "b", "c"]`` → "a, b or c": role names for a message."""
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+
+
 class RoleGuard:
     """Dependency that admits users holding any of ``roles`` (empty: any signed-in user)."""
 
@@ -89,9 +104,11 @@ class RoleGuard:
         principal = resolve_principal(db, request, check_csrf=True)
         user = principal.user
         if self.roles and Role.admin.value not in user.roles and not user.has_any_role(self.roles):
+            needed = sorted(r.value for r in self.roles)
             raise Forbidden(
-                f"this endpoint needs one of the roles {sorted(r.value for r in self.roles)}",
-                detail={"your_roles": user.roles},
+                f"this page needs the {_either(needed)} role "
+                f"(your roles: {', '.join(user.roles) or 'none'})",
+                detail={"needed_roles": needed, "your_roles": user.roles},
             )
         request.state.principal = principal
         return principal

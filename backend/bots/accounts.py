@@ -14,11 +14,13 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 
 from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
 
 from backend.auth import service as auth_service
 from backend.auth.models import ApiToken, Role, User
 from backend.bots.client import Credentials
 from backend.db import make_engine, make_session_factory, session_scope
+from backend.kit.errors import Conflict
 
 BOT_ROLE = Role.tutor.value
 TOKEN_NAME = "bot tutor run"
@@ -39,18 +41,31 @@ def bot_password(secret_key: str, username: str) -> str:
 
 
 def _create_users(database_url: str, secret_key: str, usernames: list[str]) -> None:
+    """Create each account unless it exists; safe against another process doing the same.
+
+    Two ``dfactory bot`` runs started together both find ``bot-000`` missing and both
+    insert it: the unique username lets one insert win and the other's fail (a Conflict
+    when the winner committed first, else an IntegrityError at the flush or commit). The
+    loser then finds the winner's row, which is the account it wanted (same name, same
+    derived password).
+    """
     engine = make_engine(database_url)
     try:
         factory = make_session_factory(engine)
         for username in usernames:
-            for db in session_scope(factory):
-                auth_service.create_user(
-                    db,
-                    username=username,
-                    password=bot_password(secret_key, username),
-                    roles=[BOT_ROLE],
-                    display_name=f"Bot tutor {username.removeprefix('bot-')}",
-                )
+            try:
+                for db in session_scope(factory):
+                    auth_service.create_user(
+                        db,
+                        username=username,
+                        password=bot_password(secret_key, username),
+                        roles=[BOT_ROLE],
+                        display_name=f"Bot tutor {username.removeprefix('bot-')}",
+                    )
+            except (Conflict, IntegrityError):
+                with factory() as db:
+                    if db.scalar(select(User.id).where(User.username == username)) is None:
+                        raise  # a different constraint failed: not the race
     finally:
         engine.dispose()
 

@@ -38,6 +38,8 @@ STATE_TIMEOUT_S = 5.0
 REGISTRY_WAIT_S = 10.0
 LISTING_WAIT_S = 5.0
 LEAVE_TIMEOUT_S = 10.0
+# Many bots logging in from one address meet the API's login limits (429, 503): wait as told.
+LOGIN_RETRY_S = 180.0
 DRIVEN_STATES = ("teleop", "hold")
 
 
@@ -174,9 +176,15 @@ class BotClient:
         creds = self.credentials
         if creds.token is not None:
             return {"Authorization": f"Bearer {creds.token}"}
-        response = await http.post(
-            "/api/auth/login", json={"username": creds.username, "password": creds.password}
-        )
+        deadline = time.monotonic() + LOGIN_RETRY_S
+        while True:
+            response = await http.post(
+                "/api/auth/login", json={"username": creds.username, "password": creds.password}
+            )
+            retry_after_s = float(response.headers.get("retry-after", "1"))
+            if response.status_code not in (429, 503) or time.monotonic() > deadline:
+                break
+            await asyncio.sleep(retry_after_s)
         if response.status_code != 200:
             raise BotError(f"login of {creds.username} failed: {response.status_code}")
         cookie = response.cookies.get(SESSION_COOKIE)

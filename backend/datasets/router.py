@@ -16,7 +16,9 @@ router = APIRouter(prefix="/api", tags=["datasets"])
 Page = Annotated[PageParams, Depends(page_params)]
 
 
-@router.get("/datasets", response_model=DatasetsPublic)
+@router.get(
+    "/datasets", response_model=DatasetsPublic, responses={404: {"description": "no such task"}}
+)
 def list_datasets(
     _: Staff,
     db: SessionDep,

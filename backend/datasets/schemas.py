@@ -8,7 +8,7 @@ from typing import Any
 
 from pydantic import Field, field_validator, model_validator
 
-from backend.kit.schemas import ReadSchema, WriteSchema
+from backend.kit.schemas import DbId, IsoDatetime, ReadSchema, WriteSchema
 from workers.vn import VNInputError, VNParams
 
 VN_FIELDS = tuple(f.name for f in dataclasses.fields(VNParams))
@@ -25,11 +25,11 @@ class VNJobParams(WriteSchema):
     task: str = Field(min_length=1, max_length=64, description="task name, e.g. pick_place")
     name: str | None = Field(default=None, min_length=1, max_length=128, description="dataset")
     episode_ids: list[str] | None = Field(default=None, min_length=1, max_length=10_000)
-    tutor_id: int | None = None
+    tutor_id: DbId | None = None
     robot_id: str | None = Field(default=None, max_length=32)
     outcome: str | None = Field(default=None, max_length=16, description="e.g. success")
-    started_after: dt.datetime | None = Field(default=None, description="naive means UTC")
-    started_before: dt.datetime | None = Field(default=None, description="naive means UTC")
+    started_after: IsoDatetime | None = Field(default=None, description="naive means UTC")
+    started_before: IsoDatetime | None = Field(default=None, description="naive means UTC")
     limit: int | None = Field(default=None, ge=1, le=100_000, description="first N by start")
     vn: dict[str, Any] = Field(
         default_factory=dict,

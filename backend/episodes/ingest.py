@@ -13,6 +13,7 @@ import logging
 import os
 import socket
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -22,12 +23,16 @@ from sqlalchemy import delete
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.episodes.models import Episode, EpisodeStatus, SubtaskMarker
-from backend.fleet.service import ensure_robot, get_task_by_name
+from backend.fleet.service import ensure_robot, get_task_by_name, record_fault
 from backend.kit.errors import NotFound
 from sim_fleet import bus
 
 log = logging.getLogger("dfactory.episodes")
+# An entry unacknowledged this long is taken to belong to a dead replica [ms].
 CLAIM_IDLE_MS = 30_000
+CLAIM_BATCH = 100
+# A claim pass stops after this many batches; the next pass goes on from the start.
+MAX_CLAIM_BATCHES = 10
 
 EpisodeListener = Callable[[str, dict[str, Any]], None]
 
@@ -71,16 +76,27 @@ def _summary(storage_dir: Path, file_path: str | None, body: dict[str, Any]) -> 
     return summary
 
 
+def _seed(body: dict[str, Any]) -> int | None:
+    """The layout seed an event carries: ``seed`` (started, finished) or the file's metadata
+    (recovered, where MCAP metadata values are strings); None when it has none."""
+    value = body.get("seed", body.get("metadata", {}).get("seed"))
+    return None if value in (None, "") else int(value)
+
+
 def _episode(db: Session, body: dict[str, Any], episode_id: str) -> Episode:
     episode = db.get(Episode, episode_id)
     if episode is None:
         robot_id = str(body.get("robot_id") or body.get("metadata", {}).get("robot"))
         task_name = str(body.get("task") or body.get("metadata", {}).get("task"))
         ensure_robot(db, robot_id, _shard_of(robot_id))
+        # Status set here, not left to the column default (applied only at the flush): the
+        # event's fields are applied to a recording episode only.
         episode = Episode(
             id=episode_id,
             robot_id=robot_id,
             task_id=get_task_by_name(db, task_name).id,
+            status=EpisodeStatus.recording,
+            seed=0,
             summary={},
         )
         db.add(episode)
@@ -88,7 +104,16 @@ def _episode(db: Session, body: dict[str, Any], episode_id: str) -> Episode:
 
 
 def apply_event(db: Session, storage_dir: Path, kind: str, body: dict[str, Any]) -> str | None:
-    """Apply one fleet event to the database. Returns the episode id it touched, if any."""
+    """Apply one fleet event to the database. Returns the episode id it touched, if any.
+
+    A ``fault`` is kept on its robot (``last_fault_at``, ``last_fault_reason``).
+    """
+    if kind == "fault":
+        robot_id = str(body["robot_id"])
+        at = _utc(body.get("at")) or dt.datetime.now(dt.UTC)
+        reason = str(body.get("reason") or "fault without a reason")
+        record_fault(db, robot_id, _shard_of(robot_id), at, reason)
+        return None
     if kind not in ("episode_started", "episode_finished", "episode_recovered"):
         return None
     episode_id = str(body["episode_id"])
@@ -98,10 +123,11 @@ def apply_event(db: Session, storage_dir: Path, kind: str, body: dict[str, Any])
     episode.tutor_id = int(tutor) if tutor not in (None, "") else None
     episode.mode = str(body.get("mode") or meta.get("mode") or "teleop")
     episode.session_id = body.get("session") or meta.get("session") or None
+    seed = _seed(body)
     if kind == "episode_started":
         if episode.status == EpisodeStatus.recording:
             episode.started_at = _utc(body.get("started_at")) or episode.started_at
-            episode.seed = int(body.get("seed", 0))
+            episode.seed = episode.seed if seed is None else seed
         db.flush()
         return episode_id
     episode.file_path = body.get("file_path")
@@ -112,7 +138,8 @@ def apply_event(db: Session, storage_dir: Path, kind: str, body: dict[str, Any])
     episode.status = (
         EpisodeStatus.recovered if kind == "episode_recovered" else _status_for(episode.outcome)
     )
-    episode.seed = int(meta.get("seed", episode.seed or 0))
+    if seed is not None:
+        episode.seed = seed
     ended = _utc(body.get("ended_at"))
     duration = body.get("duration_s")
     episode.ended_at = ended or (
@@ -144,8 +171,32 @@ def apply_event(db: Session, storage_dir: Path, kind: str, body: dict[str, Any])
     return episode_id
 
 
+def reset_faulted_robot(client: redis.Redis, fault: dict[str, Any]) -> bool:
+    """Send ``reset`` to the robot of a ``fault`` event if the registry shows it in state
+    ``fault`` (a control request failed while it changed the robot). The reset ends any
+    episode as a failure (reason "fault") and returns the robot to idle; the tutor keeps it.
+
+    A failed reset is not answered with another one (that would loop); the robot stays in
+    ``fault`` until its shard restarts. Returns whether a reset was sent.
+    """
+    robot_id = fault.get("robot_id")
+    if not isinstance(robot_id, str) or fault.get("request") == "reset":
+        return False
+    raw = client.hget(bus.ROBOTS_KEY, robot_id)
+    if raw is None or bus.decode_registry({robot_id: raw})[0].state != "fault":
+        return False
+    log.warning("robot %s is in fault (%s); resetting it", robot_id, fault.get("reason"))
+    bus.send_control(client, robot_id, "reset", reason="fault")
+    return True
+
+
 class EventConsumer:
     """Background thread that applies ``fleet:events`` to the database.
+
+    Each replica reads its own pending entries first (delivered before a crash), then new
+    ones; every ``claim_idle_ms / 2`` it also claims and applies the entries other consumers
+    read but left unacknowledged for ``claim_idle_ms`` (a replica that died mid-event), so
+    an event is applied even when its reader dies long after this replica started.
 
     Args:
         client: Redis client.
@@ -153,6 +204,7 @@ class EventConsumer:
         storage_dir: root the event file paths are relative to.
         listener: called with (kind, body) after each committed event (e.g. to tell the
             tutor's socket); its failures are logged, never retried.
+        claim_idle_ms: how long an entry stays unacknowledged before it is claimed [ms].
     """
 
     def __init__(
@@ -161,11 +213,14 @@ class EventConsumer:
         session_factory: sessionmaker[Session],
         storage_dir: Path,
         listener: EpisodeListener | None = None,
+        *,
+        claim_idle_ms: int = CLAIM_IDLE_MS,
     ) -> None:
         self.client = client
         self.session_factory = session_factory
         self.storage_dir = Path(storage_dir)
         self.listener = listener
+        self.claim_idle_ms = claim_idle_ms
         self.consumer = f"{socket.gethostname()}-{os.getpid()}"
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fleet-events", daemon=True)
@@ -184,11 +239,14 @@ class EventConsumer:
 
     def _run(self) -> None:
         backlog = True  # first our own pending entries (delivered before a crash), then new
+        next_claim_s = 0.0
         while not self._stop.is_set():
             try:
+                if time.monotonic() >= next_claim_s:
+                    next_claim_s = time.monotonic() + self.claim_idle_ms / 2000.0
+                    self._claim_abandoned()
                 if backlog:
                     backlog = self._consume("0", block_ms=None)
-                    self._claim_abandoned()
                 else:
                     self._consume(">", block_ms=200)
             except redis.RedisError as exc:
@@ -200,10 +258,23 @@ class EventConsumer:
                 backlog = True
 
     def _claim_abandoned(self) -> None:
-        """Take over entries a dead API replica read but never acknowledged."""
-        self.client.xautoclaim(
-            bus.EVENTS_STREAM, bus.EVENTS_GROUP, self.consumer, CLAIM_IDLE_MS, count=100
-        )
+        """Take over and apply the entries other consumers read but never acknowledged."""
+        cursor: Any = "0-0"
+        for _ in range(MAX_CLAIM_BATCHES):
+            reply: Any = self.client.xautoclaim(
+                bus.EVENTS_STREAM,
+                bus.EVENTS_GROUP,
+                self.consumer,
+                self.claim_idle_ms,
+                start_id=cursor,
+                count=CLAIM_BATCH,
+            )
+            cursor, entries = reply[0], reply[1]
+            if entries:
+                log.warning("applying %d fleet events another consumer left", len(entries))
+                self._apply(entries)
+            if cursor in (b"0-0", "0-0"):
+                return
 
     def _consume(self, from_id: str, block_ms: int | None) -> bool:
         """Read and apply one batch. Returns whether the batch was non-empty."""
@@ -215,6 +286,11 @@ class EventConsumer:
             block=block_ms,
         )
         entries = replies[0][1] if replies else []
+        self._apply(entries)
+        return bool(entries)
+
+    def _apply(self, entries: list[tuple[Any, Any]]) -> None:
+        """Apply each entry in its own transaction, then acknowledge it."""
         for entry_id, fields in entries:
             if not fields:  # pending entry that was trimmed from the stream
                 self.client.xack(bus.EVENTS_STREAM, bus.EVENTS_GROUP, entry_id)
@@ -228,9 +304,10 @@ class EventConsumer:
                     db.rollback()
                     log.error("dropping fleet event %s %s: %s", kind, entry_id, exc.message)
             self.client.xack(bus.EVENTS_STREAM, bus.EVENTS_GROUP, entry_id)
+            if kind == "fault":
+                reset_faulted_robot(self.client, body)
             if self.listener is not None:
                 try:
                     self.listener(kind, body)
                 except Exception:
                     log.exception("episode listener failed")
-        return bool(entries)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import datetime as dt
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Query
@@ -13,8 +12,9 @@ from backend.auth.models import Role
 from backend.dependencies import SessionDep, SettingsDep
 from backend.episodes import service
 from backend.episodes.schemas import EpisodePublic, EpisodesPublic, EpisodeTrim
-from backend.kit.errors import NotFound
+from backend.kit.errors import Forbidden, NotFound
 from backend.kit.pagination import PageParams, page_params
+from backend.kit.schemas import DbId, IsoDatetime
 
 router = APIRouter(prefix="/api", tags=["episodes"])
 Page = Annotated[PageParams, Depends(page_params)]
@@ -25,21 +25,33 @@ def _sees_all(roles: list[str]) -> bool:
     return bool(STAFF_ROLES.intersection(roles))
 
 
-@router.get("/episodes", response_model=EpisodesPublic)
+@router.get(
+    "/episodes",
+    response_model=EpisodesPublic,
+    responses={403: {"description": "deleted=true from a caller who is not an admin"}},
+)
 def list_episodes(
     principal: AnyUser,
     db: SessionDep,
     page: Page,
     task: str | None = None,
-    tutor_id: int | None = None,
+    tutor_id: DbId | None = None,
     robot_id: str | None = None,
     outcome: Literal["success", "failure", "discard"] | None = None,
     mode: Literal["teleop", "policy", "supervised"] | None = None,
     status: Literal["recording", "finished", "recovered", "failed", "discarded"] | None = None,
-    started_after: Annotated[dt.datetime | None, Query(description="ISO 8601")] = None,
-    started_before: Annotated[dt.datetime | None, Query(description="ISO 8601")] = None,
+    started_after: Annotated[IsoDatetime | None, Query(description="ISO 8601")] = None,
+    started_before: Annotated[IsoDatetime | None, Query(description="ISO 8601")] = None,
+    deleted: Annotated[
+        bool, Query(description="true: only soft-deleted episodes (admins only)")
+    ] = False,
 ) -> EpisodesPublic:
-    """Tutors see their own episodes; labelers, supervisors and admins see every episode."""
+    """Tutors see their own episodes; labelers, supervisors and admins see every episode.
+    Soft-deleted episodes are left out; admins list them with ``deleted=true``."""
+    if deleted and Role.admin.value not in principal.user.roles:
+        raise Forbidden(
+            "only admins can list deleted episodes", detail={"expected": "deleted=false"}
+        )
     if not _sees_all(principal.user.roles):
         tutor_id = principal.user.id
     items, total = service.list_episodes(
@@ -53,6 +65,7 @@ def list_episodes(
             status=status,
             started_after=started_after,
             started_before=started_before,
+            deleted=deleted,
         ),
         limit=page.limit,
         offset=page.offset,
@@ -90,10 +103,11 @@ def download_episode(
 
 @router.delete("/episodes/{episode_id}", response_model=EpisodePublic)
 def delete_episode(episode_id: str, _: AdminOnly, db: SessionDep) -> EpisodePublic:
-    """Soft delete: hidden from lists and labeling; the file is kept."""
-    episode, _task = service.get_episode(db, episode_id)
+    """Soft delete: hidden from every other endpoint (detail and file answer 404) and from
+    labeling; the file is kept. Deleting again answers the same."""
+    episode, _task = service.get_episode(db, episode_id, include_deleted=True)
     service.soft_delete(db, episode)
-    return service.episode_public(db, episode_id)
+    return service.episode_public(db, episode_id, include_deleted=True)
 
 
 @router.post("/episodes/{episode_id}/trim", response_model=EpisodePublic)

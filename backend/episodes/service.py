@@ -29,7 +29,8 @@ class EpisodeFilter:
     status: str | None = None
     started_after: dt.datetime | None = None
     started_before: dt.datetime | None = None
-    include_deleted: bool = False
+    # False: live episodes only; True: soft-deleted ones only.
+    deleted: bool = False
 
 
 def filter_episodes(query: AnySelect, f: EpisodeFilter) -> AnySelect:
@@ -50,7 +51,9 @@ def filter_episodes(query: AnySelect, f: EpisodeFilter) -> AnySelect:
         query = query.where(Episode.started_at >= f.started_after)
     if f.started_before is not None:
         query = query.where(Episode.started_at < f.started_before)
-    if not f.include_deleted:
+    if f.deleted:
+        query = query.where(Episode.deleted_at.is_not(None))
+    else:
         query = query.where(Episode.deleted_at.is_(None))
     return query
 
@@ -110,19 +113,29 @@ def list_episodes(
     return [to_public(ep, name, markers[ep.id]) for ep, name in rows], total
 
 
-def get_episode(db: Session, episode_id: str) -> tuple[Episode, str]:
-    row = db.execute(
+def get_episode(
+    db: Session, episode_id: str, *, include_deleted: bool = False
+) -> tuple[Episode, str]:
+    """The episode and its task name.
+
+    Raises:
+        NotFound: no such episode, or it is soft-deleted (unless `include_deleted`).
+    """
+    query = (
         select(Episode, Task.name)
         .join(Task, Task.id == Episode.task_id)
         .where(Episode.id == episode_id)
-    ).first()
+    )
+    if not include_deleted:
+        query = query.where(Episode.deleted_at.is_(None))
+    row = db.execute(query).first()
     if row is None:
         raise NotFound(f"no episode with id {episode_id!r}")
     return row[0], row[1]
 
 
-def episode_public(db: Session, episode_id: str) -> EpisodePublic:
-    episode, task = get_episode(db, episode_id)
+def episode_public(db: Session, episode_id: str, *, include_deleted: bool = False) -> EpisodePublic:
+    episode, task = get_episode(db, episode_id, include_deleted=include_deleted)
     return to_public(episode, task, _markers(db, [episode_id])[episode_id])
 
 

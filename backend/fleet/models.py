@@ -9,6 +9,9 @@ from sqlalchemy.orm import Mapped, mapped_column
 
 from backend.db import Base, UTCDateTime, utcnow
 
+# A fault reason is cut to this many characters (an exception text can be long).
+FAULT_REASON_CHARS = 500
+
 
 class Robot(Base):
     __tablename__ = "robot"
@@ -20,6 +23,9 @@ class Robot(Base):
     allowed_tasks: Mapped[list[str]] = mapped_column(JSON, default=list)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     last_seen_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    # The shard's last ``fault`` event for this robot: when, and the reason it gave.
+    last_fault_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    last_fault_reason: Mapped[str | None] = mapped_column(String(FAULT_REASON_CHARS), nullable=True)
 
 
 class Task(Base):

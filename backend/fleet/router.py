@@ -1,10 +1,15 @@
-"""Fleet endpoints: robots (live view, admin settings) and the task catalog."""
+"""Fleet endpoints: robots (live view, admin settings) and the task catalog.
+
+The live fleet is for supervisors and admins; only admins, who run the hosts, see the
+shards' process ids.
+"""
 
 from __future__ import annotations
 
 from fastapi import APIRouter
 
-from backend.auth.dependencies import AdminOnly, AnyUser, Staff
+from backend.auth.dependencies import AdminOnly, AnyUser, Principal, SupervisorOnly
+from backend.auth.models import Role
 from backend.dependencies import RedisDep, SessionDep, SettingsDep
 from backend.fleet import service
 from backend.fleet.schemas import (
@@ -19,21 +24,40 @@ from backend.kit.errors import NotFound
 router = APIRouter(prefix="/api", tags=["fleet"])
 
 
+def _is_admin(principal: Principal) -> bool:
+    return Role.admin.value in principal.user.roles
+
+
+def _robot_for(principal: Principal, view: RobotPublic) -> RobotPublic:
+    """The view as ``principal`` may see it: without the shard's process id unless admin."""
+    if _is_admin(principal) or "pid" not in view.detail:
+        return view
+    detail = {k: v for k, v in view.detail.items() if k != "pid"}
+    return view.model_copy(update={"detail": detail})
+
+
 @router.get("/robots", response_model=RobotsPublic)
 def list_robots(
-    _: Staff, db: SessionDep, redis_client: RedisDep, settings: SettingsDep
+    principal: SupervisorOnly, db: SessionDep, redis_client: RedisDep, settings: SettingsDep
 ) -> RobotsPublic:
-    views = service.robot_views(db, redis_client, settings.heartbeat_timeout_s)
+    views = [
+        _robot_for(principal, v)
+        for v in service.robot_views(db, redis_client, settings.heartbeat_timeout_s)
+    ]
     return RobotsPublic(items=views, total=len(views), online=sum(v.online for v in views))
 
 
 @router.get("/robots/{robot_id}", response_model=RobotPublic)
 def get_robot(
-    robot_id: str, _: Staff, db: SessionDep, redis_client: RedisDep, settings: SettingsDep
+    robot_id: str,
+    principal: SupervisorOnly,
+    db: SessionDep,
+    redis_client: RedisDep,
+    settings: SettingsDep,
 ) -> RobotPublic:
     for view in service.robot_views(db, redis_client, settings.heartbeat_timeout_s):
         if view.id == robot_id:
-            return view
+            return _robot_for(principal, view)
     raise NotFound(f"no robot with id {robot_id!r}")
 
 
@@ -56,9 +80,14 @@ def update_robot(
 
 
 @router.get("/shards", response_model=list[ShardPublic])
-def list_shards(_: Staff, redis_client: RedisDep, settings: SettingsDep) -> list[ShardPublic]:
+def list_shards(
+    principal: SupervisorOnly, redis_client: RedisDep, settings: SettingsDep
+) -> list[ShardPublic]:
     """Fleet shards with their robots and their last second of tick timing."""
-    return service.shard_views(redis_client, settings.heartbeat_timeout_s)
+    views = service.shard_views(redis_client, settings.heartbeat_timeout_s)
+    if _is_admin(principal):
+        return views
+    return [v.model_copy(update={"pid": None}) for v in views]
 
 
 @router.get("/tasks", response_model=list[TaskPublic])

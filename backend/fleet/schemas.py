@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
+import datetime as dt
 from typing import Any
 
-from pydantic import Field
+from pydantic import Field, StrictBool
 
 from backend.kit.schemas import ReadSchema, WriteSchema
+
+
+class RobotFault(ReadSchema):
+    """The last ``fault`` the robot's shard reported."""
+
+    at: dt.datetime
+    reason: str
 
 
 class RobotPublic(ReadSchema):
@@ -19,6 +27,9 @@ class RobotPublic(ReadSchema):
     allowed_tasks: list[str]
     heartbeat_age_s: float | None
     detail: dict[str, Any] = Field(default_factory=dict)
+    last_fault: RobotFault | None = Field(
+        default=None, description="the shard's last fault report for this robot, if any"
+    )
 
 
 class RobotsPublic(ReadSchema):
@@ -32,7 +43,7 @@ class ShardPublic(ReadSchema):
 
     shard: int
     online: bool
-    pid: int | None
+    pid: int | None = Field(description="the shard's process id; null except for admins")
     robots: int
     driven: int = Field(description="robots in teleop, policy or hold")
     heartbeat_age_s: float
@@ -47,7 +58,7 @@ class ShardPublic(ReadSchema):
 
 
 class RobotUpdate(WriteSchema):
-    maintenance: bool | None = None
+    maintenance: StrictBool | None = None
     allowed_tasks: list[str] | None = Field(
         default=None, description="task names this robot may run; [] means all"
     )

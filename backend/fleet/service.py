@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import time
 
 import orjson
@@ -9,8 +10,8 @@ import redis
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from backend.fleet.models import Robot, Task
-from backend.fleet.schemas import RobotPublic, ShardPublic
+from backend.fleet.models import FAULT_REASON_CHARS, Robot, Task
+from backend.fleet.schemas import RobotFault, RobotPublic, ShardPublic
 from backend.kit.errors import InvalidInput, NotFound
 from sim_fleet import bus
 
@@ -32,6 +33,16 @@ def ensure_robot(db: Session, robot_id: str, shard: int) -> Robot:
     if robot is None:
         robot = Robot(id=robot_id, shard=shard, allowed_tasks=[])
         db.add(robot)
+        db.flush()
+    return robot
+
+
+def record_fault(db: Session, robot_id: str, shard: int, at: dt.datetime, reason: str) -> Robot:
+    """Keep a shard's ``fault`` for the robot; an older one than the one kept is ignored
+    (events can be delivered again, out of order)."""
+    robot = ensure_robot(db, robot_id, shard)
+    if robot.last_fault_at is None or at >= robot.last_fault_at:
+        robot.last_fault_at, robot.last_fault_reason = at, reason[:FAULT_REASON_CHARS]
         db.flush()
     return robot
 
@@ -67,6 +78,12 @@ def shard_views(client: redis.Redis, heartbeat_timeout_s: float) -> list[ShardPu
     return sorted(views, key=lambda v: v.shard)
 
 
+def _last_fault(row: Robot | None) -> RobotFault | None:
+    if row is None or row.last_fault_at is None:
+        return None
+    return RobotFault(at=row.last_fault_at, reason=row.last_fault_reason or "")
+
+
 def robot_views(db: Session, client: redis.Redis, heartbeat_timeout_s: float) -> list[RobotPublic]:
     """Every robot known to the registry or the database, with its live state."""
     now = time.time()
@@ -87,6 +104,7 @@ def robot_views(db: Session, client: redis.Redis, heartbeat_timeout_s: float) ->
                 allowed_tasks=list(row.allowed_tasks) if row else [],
                 heartbeat_age_s=round(now - entry.heartbeat_at, 3) if entry else None,
                 detail=entry.extra if entry else {},
+                last_fault=_last_fault(row),
             )
         )
     return views

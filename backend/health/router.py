@@ -1,23 +1,21 @@
-"""``GET /api/health``: public, so load balancers and ``dfactory up`` can poll it."""
+"""``GET /api/health``: public, so load balancers and ``dfactory up`` can poll it.
+
+The handler is ``async`` and only reads the monitor's last report (`backend.health.monitor`):
+no thread of the pool and no round trip to any component per call, so no number of callers
+can starve the other endpoints.
+"""
 
 from __future__ import annotations
 
 from fastapi import APIRouter, Request
 
-from backend.health import service
+from backend.health.monitor import HealthMonitor
 from backend.health.schemas import HealthReport
 
 router = APIRouter(prefix="/api", tags=["health"])
 
 
 @router.get("/health", response_model=HealthReport)
-def health(request: Request) -> HealthReport:
-    state = request.app.state
-    return service.health_report(
-        {
-            "database": service.database_health(state.session_factory),
-            "redis": service.redis_health(state.redis),
-            "fleet": service.fleet_health(state.redis, state.settings.heartbeat_timeout_s),
-            "workers": service.workers_health(state.celery),
-        }
-    )
+async def health(request: Request) -> HealthReport:
+    monitor: HealthMonitor = request.app.state.health
+    return monitor.report()

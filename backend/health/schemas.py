@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 
 class ComponentHealth(BaseModel):
@@ -15,3 +15,4 @@ class ComponentHealth(BaseModel):
 class HealthReport(BaseModel):
     status: Literal["ok", "degraded"]
     components: dict[str, ComponentHealth]
+    checked_at: float = Field(description="UNIX time in [s] of the probes this report shows")

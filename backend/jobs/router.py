@@ -18,7 +18,12 @@ router = APIRouter(prefix="/api", tags=["jobs"])
 Page = Annotated[PageParams, Depends(page_params)]
 
 
-@router.post("/jobs", response_model=JobPublic, status_code=201)
+@router.post(
+    "/jobs",
+    response_model=JobPublic,
+    status_code=201,
+    responses={404: {"description": "the params name a task or episodes that do not exist"}},
+)
 def submit_job(
     body: JobSubmit, principal: AdminOnly, db: SessionDep, celery_app: CeleryDep
 ) -> JobPublic:
@@ -43,6 +48,10 @@ def get_job(job_id: str, _: Staff, db: SessionDep) -> JobPublic:
     return JobPublic.model_validate(service.get_job(db, job_id))
 
 
-@router.post("/jobs/{job_id}/cancel", response_model=JobPublic)
+@router.post(
+    "/jobs/{job_id}/cancel",
+    response_model=JobPublic,
+    responses={409: {"description": "the job has already ended"}},
+)
 def cancel_job(job_id: str, principal: AdminOnly, db: SessionDep) -> JobPublic:
     return JobPublic.model_validate(service.cancel_job(db, job_id, principal.user))

@@ -7,6 +7,8 @@ from typing import Annotated
 from fastapi import Query
 from pydantic import BaseModel
 
+from backend.kit.schemas import MAX_DB_INT
+
 
 class PageParams(BaseModel):
     limit: int
@@ -15,6 +17,6 @@ class PageParams(BaseModel):
 
 def page_params(
     limit: Annotated[int, Query(ge=1, le=500, description="page size")] = 50,
-    offset: Annotated[int, Query(ge=0, description="rows to skip")] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_DB_INT, description="rows to skip")] = 0,
 ) -> PageParams:
     return PageParams(limit=limit, offset=offset)

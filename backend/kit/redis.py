@@ -1,4 +1,8 @@
-"""Redis clients and the embedded Redis server for ``dfactory up`` and the tests."""
+"""Redis clients and the embedded Redis server for ``dfactory up`` and the tests.
+
+A Redis URL may carry a password (``redis://:PASSWORD@host:port/db``): whatever shows a URL
+to a person (a log line, an error, ``dfactory info``) shows `redact_url` of it.
+"""
 
 from __future__ import annotations
 
@@ -8,12 +12,26 @@ import subprocess
 import time
 from pathlib import Path
 from typing import IO
+from urllib.parse import urlsplit, urlunsplit
 
 import redis
 
 
 def connect(url: str, *, timeout_s: float = 2.0) -> redis.Redis:
     return redis.Redis.from_url(url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s)
+
+
+def redact_url(url: str) -> str:
+    """``url`` with its password, if any, replaced by ``***`` (any scheme: Redis, SQL)."""
+    parts = urlsplit(url)
+    if parts.password is None:
+        return url
+    user = parts.username or ""
+    host = parts.hostname or ""
+    if ":" in host:
+        host = f"[{host}]"
+    netloc = f"{user}:***@{host}" + (f":{parts.port}" if parts.port is not None else "")
+    return urlunsplit(parts._replace(netloc=netloc))
 
 
 def find_redis_server() -> str:
@@ -55,18 +73,32 @@ def free_port() -> int:
 
 
 def start_redis_server(
-    port: int, data_dir: Path, *, wait_s: float = 10.0
+    port: int, data_dir: Path, *, password: str | None = None, wait_s: float = 10.0
 ) -> subprocess.Popen[bytes]:
     """Start a real Redis on 127.0.0.1:port with append-only persistence in ``data_dir``.
 
     The append-only file means queued jobs and unacknowledged fleet events survive a
-    Redis restart. Returns once the server answers PING.
+    Redis restart. With ``password`` every client must authenticate (``requirepass``); the
+    password reaches the server on its standard input, never on its command line, which any
+    local user can read. Returns once the server answers PING.
+
+    Raises:
+        ValueError: a password with spaces, quotes, backslashes or unprintable characters.
+        RuntimeError: the server exited or did not answer within ``wait_s`` [s].
     """
+    if password is not None and not _quotable(password):
+        raise ValueError("a Redis password must be printable, without spaces, quotes or '\\'")
     data_dir.mkdir(parents=True, exist_ok=True)
     log_path = data_dir / "redis.log"
     with open(log_path, "ab") as log:
-        proc = _spawn_redis(port, data_dir, log)
-    client = connect(f"redis://127.0.0.1:{port}/0", timeout_s=0.5)
+        proc = _spawn_redis(port, data_dir, log, password)
+    client = redis.Redis(
+        host="127.0.0.1",
+        port=port,
+        password=password,
+        socket_timeout=0.5,
+        socket_connect_timeout=0.5,
+    )
     deadline = time.monotonic() + wait_s
     try:
         while time.monotonic() < deadline:
@@ -78,6 +110,11 @@ def start_redis_server(
                     return proc
             except redis.RedisError:
                 time.sleep(0.05)
+    except BaseException:
+        # Interrupted (Ctrl-C, SIGTERM) or failed while it starts: no orphan server.
+        proc.kill()
+        proc.wait()
+        raise
     finally:
         client.close()
     proc.kill()
@@ -85,10 +122,19 @@ def start_redis_server(
     raise RuntimeError(f"redis-server did not answer on port {port} within {wait_s} s")
 
 
-def _spawn_redis(port: int, data_dir: Path, log: IO[bytes]) -> subprocess.Popen[bytes]:
-    return subprocess.Popen(
+def _quotable(password: str) -> bool:
+    # It goes into a quoted configuration line: nothing that would end or escape the quotes.
+    return bool(password) and password.isprintable() and not set(password) & set(' "\\')
+
+
+def _spawn_redis(
+    port: int, data_dir: Path, log: IO[bytes], password: str | None
+) -> subprocess.Popen[bytes]:
+    proc = subprocess.Popen(
         [
             find_redis_server(),
+            # Configuration from standard input first, then the options below.
+            "-",
             "--port",
             str(port),
             "--bind",
@@ -102,12 +148,18 @@ def _spawn_redis(port: int, data_dir: Path, log: IO[bytes]) -> subprocess.Popen[
             "--save",
             "",
             "--protected-mode",
-            "no",
+            "yes",
             "--loglevel",
             "warning",
         ],
+        stdin=subprocess.PIPE,
         stdout=subprocess.DEVNULL,
         stderr=log,
         # Its own process group: Ctrl-C reaches the supervisor, which stops Redis last.
         start_new_session=True,
     )
+    assert proc.stdin is not None
+    with proc.stdin:
+        if password is not None:
+            proc.stdin.write(f'requirepass "{password}"\n'.encode())
+    return proc

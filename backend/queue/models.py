@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 import enum
 
-from sqlalchemy import JSON, ForeignKey, Integer, String
+from sqlalchemy import JSON, ForeignKey, Index, Integer, String, text
 from sqlalchemy.orm import Mapped, mapped_column
 
 from backend.db import Base, UTCDateTime, utcnow
@@ -41,6 +41,17 @@ class QueueEntry(Base):
 
 class TeleopSession(Base):
     __tablename__ = "teleop_session"
+    # One active session per robot, kept by the database itself: two matcher passes that
+    # overlap (a lock that expired mid-pass) cannot both give a robot away.
+    __table_args__ = (
+        Index(
+            "uq_teleop_session_active_robot",
+            "robot_id",
+            unique=True,
+            sqlite_where=text("status = 'active'"),
+            postgresql_where=text("status = 'active'"),
+        ),
+    )
 
     id: Mapped[str] = mapped_column(String(36), primary_key=True)
     user_id: Mapped[int] = mapped_column(ForeignKey("user.id", ondelete="CASCADE"), index=True)

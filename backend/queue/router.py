@@ -1,11 +1,11 @@
-"""Queue endpoints: join, leave, my status, and the staff overview."""
+"""Queue endpoints: join, leave, my status, and the overview for supervisors and admins."""
 
 from __future__ import annotations
 
 from fastapi import APIRouter, Request
 from sqlalchemy import select
 
-from backend.auth.dependencies import Staff, TutorOnly
+from backend.auth.dependencies import SupervisorOnly, TutorOnly
 from backend.dependencies import RedisDep, SessionDep, SettingsDep, on_commit
 from backend.fleet.models import Task
 from backend.fleet.service import robots_online
@@ -68,7 +68,8 @@ def release_robot(
 
 
 @router.get("/queue", response_model=QueueOverview)
-def queue_overview(_: Staff, db: SessionDep) -> QueueOverview:
+def queue_overview(_: SupervisorOnly, db: SessionDep) -> QueueOverview:
+    """Every waiting tutor (by user id) and every active session."""
     waiting = service.waiting_entries(db)
     sessions = db.execute(
         select(TeleopSession, Task.name)

@@ -240,6 +240,47 @@ def match(
     return made
 
 
+def lost_assignments(
+    db: Session,
+    registry: list[RegistryEntry],
+    now_s: float,
+    timeout_s: float,
+    settle_s: float,
+) -> list[Assignment]:
+    """Active sessions whose robot is online without them, to be assigned to it again.
+
+    A shard that restarted (it crashed, or its recorder did) comes back with its robots
+    unassigned, while the database still gives them to their tutors; the tutors' commands
+    would be refused for good. Sessions younger than ``settle_s`` [s] are left alone: their
+    ``assign`` request may still be on its way to the shard.
+    """
+    online = {e.robot_id: e for e in registry if e.online(now_s, timeout_s)}
+    cutoff = utcnow() - dt.timedelta(seconds=settle_s)
+    lost: list[Assignment] = []
+    for session in db.scalars(
+        select(TeleopSession).where(
+            TeleopSession.status == SessionStatus.active, TeleopSession.started_at < cutoff
+        )
+    ):
+        entry = online.get(session.robot_id)
+        if entry is None or entry.extra.get("session") == session.id:
+            continue
+        task = db.get(Task, session.task_id)
+        if task is None:
+            continue
+        lost.append(
+            Assignment(
+                session.user_id,
+                session.id,
+                session.robot_id,
+                task.name,
+                task.instructions,
+                list(task.subtasks),
+            )
+        )
+    return lost
+
+
 def _pick_task(wanted: list[str], allowed: list[str], catalog: list[str]) -> str | None:
     """First task the tutor wants that the robot may run (empty lists mean 'any')."""
     candidates = wanted or catalog

@@ -16,10 +16,12 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
+from starlette.types import Message
 from starlette.websockets import WebSocketDisconnected
 
 from backend.auth.dependencies import AnyUser, resolve_principal
 from backend.auth.models import Role
+from backend.auth.revocation import Credential
 from backend.fleet.models import Task
 from backend.fleet.service import robots_online
 from backend.kit.errors import DFactoryError
@@ -27,6 +29,7 @@ from backend.queue import service as queue_service
 from backend.queue import signals
 from backend.queue.matcher import release
 from backend.teleop.hub import Client
+from backend.teleop.lifetime import SocketLifetime
 from backend.teleop.schemas import ClientMessage, CommandMessage, client_message
 from sim_fleet import bus
 
@@ -123,10 +126,16 @@ class TutorConnection(Client):
                         "task": task.name if task else None,
                         "instructions": task.instructions if task else "",
                         "subtasks": task.subtasks if task else [],
+                        "grace_s": self.app.state.settings.queue_grace_s,
                     }
                 return assigned, {"type": "queue", **status.model_dump(mode="json")}
 
         assigned, queue = await run_in_threadpool(load)
+        # What happened while no socket was open (a grace period that ran out), first.
+        for notice in await run_in_threadpool(
+            signals.take_notices, self.app.state.redis, self.user_id
+        ):
+            self.send(notice)
         if assigned is not None:
             await self.attach(assigned["session"], assigned["robot_id"])
             self.send(assigned)
@@ -141,6 +150,24 @@ class TutorConnection(Client):
 
     def error(self, code: str, message: str, expected: Any = None) -> None:
         self.send({"type": "error", "code": code, "message": message, "expected": expected})
+
+    async def receive(self, frame: Message) -> None:
+        """One frame from the socket: text is a protocol message, binary is refused.
+
+        Raises:
+            WebSocketDisconnect: the peer closed the socket.
+        """
+        if frame["type"] == "websocket.disconnect":
+            raise WebSocketDisconnect(frame.get("code", 1000), frame.get("reason"))
+        text = frame.get("text")
+        if text is None:
+            self.error(
+                "binary_not_supported",
+                "binary frames are not part of the protocol; the frame was dropped",
+                expected="a text frame holding one JSON object; see GET /api/teleop/schema",
+            )
+            return
+        await self.handle(text)
 
     async def handle(self, raw: str) -> None:
         if len(raw.encode()) > MAX_MESSAGE_BYTES:
@@ -242,20 +269,50 @@ class TutorConnection(Client):
         await run_in_threadpool(mark)
 
 
-def _authenticate(app: Any, websocket: WebSocket) -> int:
+def _authenticate(app: Any, websocket: WebSocket) -> Credential:
     with app.state.session_factory() as db:
         principal = resolve_principal(db, websocket, check_csrf=False)
         roles = principal.user.roles
         if Role.tutor.value not in roles and Role.admin.value not in roles:
             raise PermissionError("the tutor socket needs the tutor role")
         db.commit()
-        return principal.user.id
+        return principal.credential
+
+
+async def _read_frames(
+    websocket: WebSocket, connection: TutorConnection, lifetime: SocketLifetime
+) -> None:
+    while True:
+        frame = await websocket.receive()
+        if lifetime.ended.is_set():
+            return  # read after the credential ended: not acted on
+        await connection.receive(frame)
+
+
+async def _serve(
+    websocket: WebSocket, connection: TutorConnection, lifetime: SocketLifetime
+) -> None:
+    """Hand each frame to the connection until the peer leaves or the credential ends.
+
+    Raises:
+        WebSocketDisconnect: the peer closed the socket.
+    """
+    reading = asyncio.create_task(_read_frames(websocket, connection, lifetime))
+    ending = asyncio.create_task(lifetime.ended.wait())
+    try:
+        await asyncio.wait({reading, ending}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        ending.cancel()
+        reading.cancel()
+        await asyncio.wait({reading})
+    if not reading.cancelled():
+        reading.result()
 
 
 @ws_router.websocket("/teleop/ws")
 async def tutor_socket(websocket: WebSocket) -> None:
     try:
-        user_id = await run_in_threadpool(_authenticate, websocket.app, websocket)
+        credential = await run_in_threadpool(_authenticate, websocket.app, websocket)
     except PermissionError as exc:
         # Accept first so the client sees the close code and reason, not a bare HTTP 403.
         await websocket.accept()
@@ -266,16 +323,17 @@ async def tutor_socket(websocket: WebSocket) -> None:
         await websocket.close(code=4403 if exc.status_code == 403 else 4401, reason=exc.message)
         return
     await websocket.accept()
-    connection = TutorConnection(websocket, user_id)
+    connection = TutorConnection(websocket, credential.user_id)
+    # Ends the socket (4401) when the session or token that opened it is revoked or expires.
+    lifetime = SocketLifetime(websocket, credential)
+    await lifetime.start()
     hub = websocket.app.state.hub
-    events = signals.user_channel(user_id)
+    events = signals.user_channel(credential.user_id)
     await hub.watch(events, connection)
     pump = asyncio.create_task(connection.pump())
     try:
         await connection.restore()
-        while True:
-            raw = await websocket.receive_text()
-            await connection.handle(raw)
+        await _serve(websocket, connection, lifetime)
     except (WebSocketDisconnect, WebSocketDisconnected):
         pass  # WebSocketDisconnected: the peer left while a message was being sent
     except Exception:
@@ -286,9 +344,10 @@ async def tutor_socket(websocket: WebSocket) -> None:
         pump.cancel()
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await pump
+        await lifetime.stop()
         await hub.unwatch(events, connection)
         await connection.detach()
         with contextlib.suppress(Exception):
             await connection.disconnected()
         with contextlib.suppress(Exception):
-            await websocket.close()
+            await websocket.close(code=lifetime.close_code, reason=lifetime.close_reason)

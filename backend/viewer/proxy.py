@@ -4,6 +4,8 @@ The API has already authenticated the browser; the upstream handshake carries th
 ticket. viser's subprotocol (``viser-v<version>``) is passed through so the versions are still
 checked end to end. Each direction awaits its send, so a slow browser slows its own upstream
 socket and viser coalesces that view's pending updates (latest wins) instead of queueing.
+The relay also ends when its ``Ending`` says so (the user's credential ended, or the robot a
+driving view drove was released), with that close code and reason.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+from typing import Protocol
 
 import websockets
 from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
@@ -21,10 +24,22 @@ log = logging.getLogger("dfactory.viewer")
 # viser allows large messages (renders, big meshes); the relay must not be the limit.
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024
 UNAVAILABLE = 1013  # "try again later": viser's client reconnects on its own
+REFUSED = 4403  # the viewer refused the ticket
 
 
-async def relay(browser: WebSocket, upstream_url: str) -> None:
-    """Connect upstream, accept the browser with the same subprotocol and pump both ways."""
+class Ending(Protocol):
+    """Says when a relayed socket must close, and with which code and reason."""
+
+    ended: asyncio.Event
+    close_code: int
+    close_reason: str
+
+
+async def relay(browser: WebSocket, upstream_url: str, ending: Ending | None = None) -> None:
+    """Connect upstream, accept the browser with the same subprotocol and pump both ways.
+
+    Runs until either side closes or ``ending.ended`` is set.
+    """
     offered = [Subprotocol(p) for p in browser.scope.get("subprotocols", [])]
     try:
         upstream = await connect(
@@ -34,6 +49,17 @@ async def relay(browser: WebSocket, upstream_url: str) -> None:
             max_size=MAX_MESSAGE_BYTES,
             open_timeout=5,
         )
+    except websockets.InvalidStatus as exc:
+        # The viewer refused the handshake: its ticket check failed (403), which no retry
+        # fixes (the API and the viewer disagree on DFACTORY_SECRET_KEY, or the clock).
+        log.warning("viewer %s refused the ticket: %s", upstream_url.split("?")[0], exc)
+        await browser.accept()
+        forbidden = exc.response.status_code == 403
+        await browser.close(
+            code=REFUSED if forbidden else UNAVAILABLE,
+            reason="the viewer refused the ticket" if forbidden else "the viewer is unavailable",
+        )
+        return
     except (OSError, TimeoutError, websockets.InvalidHandshake) as exc:
         log.warning("viewer %s unreachable: %s", upstream_url.split("?")[0], exc)
         await browser.accept()
@@ -42,14 +68,18 @@ async def relay(browser: WebSocket, upstream_url: str) -> None:
     await browser.accept(subprotocol=upstream.subprotocol)
     down = asyncio.create_task(_downstream(upstream, browser))
     up = asyncio.create_task(_upstream(browser, upstream))
+    ended = ending.ended if ending is not None else asyncio.Event()
+    stop = asyncio.create_task(ended.wait())
     try:
-        await asyncio.wait({down, up}, return_when=asyncio.FIRST_COMPLETED)
+        await asyncio.wait({down, up, stop}, return_when=asyncio.FIRST_COMPLETED)
     finally:
-        for task in (down, up):
+        for task in (down, up, stop):
             task.cancel()
-        await asyncio.gather(down, up, return_exceptions=True)
+        await asyncio.gather(down, up, stop, return_exceptions=True)
         code = upstream.close_code
         reason = upstream.close_reason or ""
+        if ending is not None and ended.is_set():
+            code, reason = ending.close_code, ending.close_reason
         await upstream.close()
         if browser.client_state is WebSocketState.CONNECTED:
             with contextlib.suppress(RuntimeError, WebSocketDisconnect):

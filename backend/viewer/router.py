@@ -22,8 +22,11 @@ from starlette.concurrency import run_in_threadpool
 
 from backend.auth.dependencies import Principal, RoleGuard, resolve_principal
 from backend.auth.models import Role
+from backend.auth.revocation import Credential
 from backend.dependencies import RedisDep, SessionDep
 from backend.kit.errors import DFactoryError, Forbidden, Unavailable
+from backend.kit.security_headers import content_security_policy
+from backend.teleop.lifetime import SocketLifetime
 from backend.viewer import service, tickets
 from backend.viewer.proxy import relay
 from backend.viewer.schemas import ViewerAccess
@@ -33,6 +36,28 @@ client_router = APIRouter(tags=["viewer"])
 # Tutors (for their own robot), supervisors and admins; the service narrows it per robot.
 ViewerUser = Annotated[Principal, Depends(RoleGuard(Role.tutor, Role.supervisor))]
 CLOSE_CODES = {401: 4401, 403: 4403, 404: 4404, 503: 4503}
+# viser's single-file client unpacks itself: an inline loader instantiates a WebAssembly
+# zstd decoder and injects the app as an inline module and inline styles; the app starts
+# workers from blob: and data: URLs, and the embind glue of its WebAssembly modules builds
+# functions with Function(). Nothing comes from another origin, and only the teleop and
+# robot pages of this origin may frame it.
+CLIENT_POLICY = content_security_policy(
+    default_src="'self'",
+    script_src="'self' 'unsafe-inline' 'unsafe-eval'",
+    style_src="'self' 'unsafe-inline'",
+    img_src="'self' data: blob:",
+    font_src="'self' data:",
+    connect_src="'self' data: blob:",
+    worker_src="'self' blob: data:",
+    frame_ancestors="'self'",
+    object_src="'none'",
+    base_uri="'none'",
+    form_action="'self'",
+)
+# The refusal page in the frame: one inline style attribute, no scripts.
+ERROR_PAGE_POLICY = content_security_policy(
+    default_src="'none'", style_src="'unsafe-inline'", frame_ancestors="'self'", base_uri="'none'"
+)
 
 
 def client_path(robot_id: str) -> str:
@@ -54,8 +79,10 @@ def viewer_access(
     )
 
 
-def _authorize(connection: Request | WebSocket, robot_id: str) -> tuple[service.Access, int, str]:
-    """Check the session and the robot; returns the access, the user id and the viewer's URL.
+def _authorize(
+    connection: Request | WebSocket, robot_id: str
+) -> tuple[service.Access, Credential, str]:
+    """Check the session and the robot; returns the access, the credential and the viewer's URL.
 
     Raises:
         DFactoryError: 401/403/404 as for ``GET /api/viewer/{robot_id}``, 503 without viewer.
@@ -67,12 +94,12 @@ def _authorize(connection: Request | WebSocket, robot_id: str) -> tuple[service.
         if not roles & {Role.tutor.value, Role.supervisor.value, Role.admin.value}:
             raise Forbidden("the 3D view needs the tutor, supervisor or admin role")
         access = service.view_access(db, app.state.redis, principal.user, robot_id)
+        credential = principal.credential
         db.commit()
-        user_id = principal.user.id
     viewer = service.viewer_for(app.state.redis, access.shard)
     if viewer is None:
         raise Unavailable(f"no viewer process serves shard {access.shard}; start `dfactory viewer`")
-    return access, user_id, viewer.url
+    return access, credential, viewer.url
 
 
 @lru_cache(maxsize=1)
@@ -93,7 +120,9 @@ def _error_page(exc: DFactoryError) -> HTMLResponse:
         '<body style="font:15px system-ui;color:#1d232b;padding:24px">'
         f"<p>{html.escape(exc.message)}</p>{hint}</body>"
     )
-    return HTMLResponse(body, status_code=exc.status_code)
+    return HTMLResponse(
+        body, status_code=exc.status_code, headers={"Content-Security-Policy": ERROR_PAGE_POLICY}
+    )
 
 
 @client_router.get("/viewer/{robot_id}/", include_in_schema=False, response_model=None)
@@ -103,7 +132,10 @@ async def viewer_client(robot_id: str, request: Request) -> Response:
     except DFactoryError as exc:
         return _error_page(exc)
     raw, packed = _client_html()
-    headers: dict[str, Any] = {"Cache-Control": "private, max-age=300"}
+    headers: dict[str, Any] = {
+        "Cache-Control": "private, max-age=300",
+        "Content-Security-Policy": CLIENT_POLICY,
+    }
     if "gzip" in request.headers.get("accept-encoding", ""):
         headers.update({"Content-Encoding": "gzip", "Vary": "Accept-Encoding"})
         return Response(packed, media_type="text/html; charset=utf-8", headers=headers)
@@ -113,11 +145,22 @@ async def viewer_client(robot_id: str, request: Request) -> Response:
 @client_router.websocket("/viewer/{robot_id}")
 async def viewer_socket(websocket: WebSocket, robot_id: str) -> None:
     try:
-        access, user_id, viewer_url = await run_in_threadpool(_authorize, websocket, robot_id)
+        access, credential, viewer_url = await run_in_threadpool(_authorize, websocket, robot_id)
     except DFactoryError as exc:
         # Accept first so the client sees the close code and reason, not a bare HTTP 403.
         await websocket.accept()
         await websocket.close(code=CLOSE_CODES.get(exc.status_code, 4400), reason=exc.message)
         return
-    ticket = tickets.mint(websocket.app.state.settings.secret_key, robot_id, user_id, access.mode)
-    await relay(websocket, f"{viewer_url}/?ticket={ticket}")
+    ticket = tickets.mint(
+        websocket.app.state.settings.secret_key, robot_id, credential.user_id, access.mode
+    )
+    # The view closes (4401) when the credential that opened it ends; a driving view also
+    # (4403) when the robot is released, so it never outlives the tutor's turn.
+    lifetime = SocketLifetime(
+        websocket, credential, drives_robot=robot_id if access.mode == "drive" else None
+    )
+    await lifetime.start()
+    try:
+        await relay(websocket, f"{viewer_url}/?ticket={ticket}", lifetime)
+    finally:
+        await lifetime.stop()

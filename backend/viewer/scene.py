@@ -5,7 +5,8 @@ primitive each (boxes, cylinders, spheres; a capsule is a cylinder and two spher
 (welded to the world: table, containers, torso) or dynamic (arms, grippers, objects).
 `RobotPoser` owns an MjModel/MjData and turns a ``state`` message into the world poses of
 every dynamic instance with MuJoCo forward kinematics from ``qpos`` and the object poses,
-plus the ghost: the gripper moved rigidly from its measured pose to the commanded target.
+plus the ghost: the gripper moved rigidly from its measured pose to the commanded target,
+drawn a little larger than the gripper so that it shows even when the two coincide.
 
 Pure computation: no I/O, no viewer library. Positions are (N, 3) in [m] in the world frame,
 orientations (N, 4) unit quaternions (w, x, y, z).
@@ -28,6 +29,9 @@ from sim_fleet.robot.workcell import OBJECT_NAMES
 SHAPES = ("box", "cylinder", "sphere")
 # The ghost shows the hand's palm and finger pads: the parts that touch objects.
 GHOST_GEOMS = ("palm", "pad_a", "pad_b")
+# Added to every half-extent of the ghost's boxes in [m]: a shell around the gripper, so a
+# target the gripper has reached stays visible instead of hiding inside the gripper.
+GHOST_MARGIN_M = 0.008
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,7 @@ class Poses:
     target_pos: np.ndarray
     target_quat: np.ndarray
     clamped: tuple[bool, bool]
+    grasp_pos: np.ndarray  # (2, 3) measured grasp sites in [m], left arm first
 
 
 def _rgb(rgba: np.ndarray) -> np.ndarray:
@@ -93,7 +98,8 @@ class WorkcellGeometry:
         model: the compiled model (shared with `RobotPoser`).
         static: shape → batch of the geoms welded to the world (their poses never change).
         dynamic: shape → batch of the geoms that move (arm links, grippers, objects).
-        ghost: the box batch of both grippers' palms and pads, left arm first.
+        ghost: the box batch of both grippers' palms and pads, left arm first, each box
+            ``GHOST_MARGIN_M`` larger than the geom on every side.
         ghost_arm: (N,) arm index of each ghost instance.
     """
 
@@ -126,7 +132,7 @@ class WorkcellGeometry:
         self.ghost = _batch(
             "box",
             [
-                (g, 0.0, m.geom_size[g].copy(), np.array([90, 200, 255], np.uint8))
+                (g, 0.0, m.geom_size[g] + GHOST_MARGIN_M, np.array([90, 200, 255], np.uint8))
                 for g in ghost_ids
             ],
         )
@@ -212,6 +218,7 @@ class RobotPoser:
             target_pos=target_pos,
             target_quat=target_quat,
             clamped=(clamped[0], clamped[1]) if len(clamped) == 2 else (False, False),
+            grasp_pos=self.grasp_site_pos(),
         )
 
     def _ghost(

@@ -2,9 +2,11 @@
 
 Browsers never reach it directly: the API authenticates them, mints a signed ticket naming the
 robot, the user and the mode, and proxies the WebSocket here with ``?ticket=`` on the
-handshake. A connection without a valid ticket is closed with code 4403. Each accepted
-connection gets a `RobotView`; the `StateFeed` subscribes to the robots being viewed, poses
-each new state once (`RobotPoser`) and updates every view of that robot.
+handshake. The ticket is checked in the opening handshake itself (`ticket_gate`): a request
+without a valid one is answered ``403 Forbidden`` and never becomes a WebSocket, so it gets
+no byte of the scene. Each accepted connection gets a `RobotView`; the `StateFeed`
+subscribes to the robots being viewed, poses each new state once (`RobotPoser`) and updates
+every view of that robot.
 
 Gizmo drags of the driving tutor are published on the tutor's event channel as
 ``{"type": "viewer_target", …}``; their teleop page turns them into ``command`` messages on
@@ -15,13 +17,16 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import http
 import io
 import logging
 import signal
 import socket
 import threading
 import time
+import weakref
 from collections import defaultdict
+from collections.abc import Callable, Iterator
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
@@ -30,6 +35,9 @@ import orjson
 import redis
 import redis.asyncio as aioredis
 import viser
+import websockets.asyncio.server
+from websockets.asyncio.server import ServerConnection
+from websockets.http11 import Request, Response
 
 from backend.config import Settings
 from backend.queue.signals import user_channel
@@ -43,17 +51,46 @@ log = logging.getLogger("dfactory.viewer")
 REFUSED = 4403
 
 
-def handshake_query(server: viser.ViserServer, client_id: int) -> dict[str, list[str]]:
-    """The query parameters of a client's WebSocket handshake.
+HandshakeCheck = Callable[[ServerConnection, Request], Response | None]
+_serve_patch = threading.Lock()
 
-    viser hands connect callbacks only a client id; the handshake request lives on its
-    websocket server's connection table (viser 1.x), the one place it is kept.
+
+def is_websocket_upgrade(request: Request) -> bool:
+    return "websocket" in request.headers.get("Upgrade", "").lower()
+
+
+@contextlib.contextmanager
+def ticket_gate(check: HandshakeCheck) -> Iterator[list[bool]]:
+    """Put ``check`` in front of the opening handshake of the server viser starts inside.
+
+    viser offers no hook before it sends a new client the scene: its connect callbacks run
+    once the WebSocket is open, and a close they start races the scene going out. What it
+    does is start its server with ``websockets.asyncio.server.serve(...,
+    process_request=...)`` while `viser.ViserServer` is being built, so for exactly that
+    call ``serve`` is wrapped: ``check`` sees every request first, and a response it
+    returns (403) ends the request before viser's handler exists for it. Yields a list
+    that holds True once the gate is in place; empty means viser started its server some
+    other way, and the caller must refuse to run.
     """
-    connection = server._websock_server._live_connections.get(client_id)
-    request = getattr(connection, "request", None)
-    if request is None:
-        return {}
-    return parse_qs(urlsplit(request.path).query)
+    original = websockets.asyncio.server.serve
+    installed: list[bool] = []
+
+    def serve(*args: Any, process_request: Any = None, **kwargs: Any) -> Any:
+        def gated(connection: ServerConnection, request: Request) -> Any:
+            refusal = check(connection, request)
+            if refusal is not None:
+                return refusal
+            return None if process_request is None else process_request(connection, request)
+
+        installed.append(True)
+        return original(*args, process_request=gated, **kwargs)
+
+    with _serve_patch:
+        websockets.asyncio.server.serve = serve  # type: ignore[assignment,misc]
+        try:
+            yield installed
+        finally:
+            websockets.asyncio.server.serve = original  # type: ignore[misc]
 
 
 class ViewerServer:
@@ -88,9 +125,19 @@ class ViewerServer:
         self.lock = threading.Lock()
         self._events: aioredis.Redis | None = None
         self._pending_closes: set[asyncio.Task[None]] = set()
+        # Tickets checked in the handshake, until viser's connect callback picks them up.
+        self._tickets: weakref.WeakKeyDictionary[ServerConnection, Ticket] = (
+            weakref.WeakKeyDictionary()
+        )
         # viser prints a banner with its own URL, which browsers must not use: keep it quiet.
-        with contextlib.redirect_stdout(io.StringIO()):
+        with contextlib.redirect_stdout(io.StringIO()), ticket_gate(self._check) as gated:
             self.viser = viser.ViserServer(host=host, port=port, verbose=False)
+        if not gated:
+            self.viser.stop()
+            raise RuntimeError(
+                f"viser {viser.__version__} did not start its server through "
+                "websockets.asyncio.server.serve; the ticket check cannot be installed"
+            )
         self.port = self.viser.get_port()
         self.url = url or f"ws://{host}:{self.port}"
         self.viser.gui.configure_theme(
@@ -140,15 +187,26 @@ class ViewerServer:
 
     # ------------------------------------------------------------------ connections
 
-    async def _connected(self, client: viser.ClientHandle) -> None:
-        query = handshake_query(self.viser, client.client_id)
+    def _check(self, connection: ServerConnection, request: Request) -> Response | None:
+        """The handshake's ticket check (on viser's event loop): None lets it go on."""
+        if not is_websocket_upgrade(request):
+            return None  # viser's own static files, no scene in them
+        query = parse_qs(urlsplit(request.path).query)
         try:
             ticket = verify(self.secret, (query.get("ticket") or [""])[0])
-        except (InvalidTicket, KeyError, ValueError) as exc:
-            self._refuse(client, str(exc))
-            return
+        except (InvalidTicket, KeyError, ValueError, TypeError) as exc:
+            return connection.respond(http.HTTPStatus.FORBIDDEN, f"{exc}\n")
         if self.shards is not None and _shard_of(ticket.robot_id) not in self.shards:
-            self._refuse(client, f"this viewer does not serve robot {ticket.robot_id}")
+            reason = f"this viewer does not serve robot {ticket.robot_id}\n"
+            return connection.respond(http.HTTPStatus.FORBIDDEN, reason)
+        self._tickets[connection] = ticket
+        return None
+
+    async def _connected(self, client: viser.ClientHandle) -> None:
+        connection = self.viser._websock_server._live_connections.get(client.client_id)
+        ticket = None if connection is None else self._tickets.pop(connection, None)
+        if ticket is None:  # cannot happen past the gate; refuse rather than show anything
+            self._refuse(client, "no viewer ticket")
             return
         with self.lock:
             initial = self.last_poses.get(ticket.robot_id, self.home)

@@ -46,17 +46,19 @@ def robot_shard(client: redis.Redis, robot_id: str) -> int:
 def view_access(db: Session, client: redis.Redis, user: User, robot_id: str) -> Access:
     """How ``user`` may view ``robot_id``.
 
+    Whether the robot exists is only looked up for its own tutor and for watchers, so anyone
+    else gets the same refusal for a robot that does not exist as for another's robot.
+
     Raises:
-        NotFound: the robot is not registered.
+        NotFound: the robot is not registered (its tutor, supervisors and admins).
         Forbidden: the user neither drives this robot nor supervises.
     """
-    shard = robot_shard(client, robot_id)
     roles = set(user.roles)
     session = queue_service.active_session(db, user.id)
     if session is not None and session.robot_id == robot_id and roles & DRIVE_ROLES:
-        return Access(robot_id, shard, "drive")
+        return Access(robot_id, robot_shard(client, robot_id), "drive")
     if roles & WATCH_ROLES:
-        return Access(robot_id, shard, "watch")
+        return Access(robot_id, robot_shard(client, robot_id), "watch")
     raise Forbidden(
         "only the tutor assigned to this robot, supervisors and admins may view it",
         detail={"your_robot": session.robot_id if session is not None else None},

@@ -1,9 +1,10 @@
 """Short-lived signed viewer tickets: how the API vouches for a browser to a viewer process.
 
 The API checks the user's session, decides whether they drive or watch a robot and mints a
-ticket; the viewer accepts a connection only with a valid ticket, so its port is of no use
-to anyone without the shared secret. A ticket is ``base64url(JSON body).base64url(HMAC)``
-with HMAC-SHA256 under a key derived from ``DFACTORY_SECRET_KEY``.
+ticket; the viewer accepts a connection only with a valid ticket (checked in the opening
+handshake), so its port is of no use to anyone without the shared secret. A ticket is
+``base64url(JSON body).base64url(HMAC)`` with HMAC-SHA256 under a key derived from
+``DFACTORY_SECRET_KEY``, which is random per installation unless set (`backend.config`).
 """
 
 from __future__ import annotations

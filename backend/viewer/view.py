@@ -2,7 +2,8 @@
 
 The workcell's static parts are shared scene nodes (`add_workcell`); each client gets its own
 dynamic batches (arms, grippers, objects), the translucent ghost of the commanded gripper
-targets, camera presets and, for the driving tutor, one transform gizmo per gripper. A gizmo
+targets (a shell around each gripper, with a line from the gripper to its target when the two
+part), camera presets and, for the driving tutor, one transform gizmo per gripper. A gizmo
 sits on its arm's target; dragging it reports the pose to ``on_target`` (which relays it to the
 tutor's page, the one place commands are sent from) and the gizmo stops following the target
 until the drag ends.
@@ -23,9 +24,15 @@ from backend.viewer.scene import Poses, RobotPoser, WorkcellGeometry
 from backend.viewer.tickets import Ticket
 from sim_fleet.frames import ARMS
 
+# Light blue, far from the dark grippers; orange where the target was clamped.
 GHOST_COLOR = (90, 200, 255)
 GHOST_CLAMPED_COLOR = (255, 140, 40)
-GHOST_OPACITY = 0.35
+GHOST_OPACITY = 0.45
+# A gripper this far from its target in [m] gets a line to it (closer, the shell shows it).
+GHOST_LINE_MIN_M = 0.01
+GHOST_LINE_PX = 3.0
+# Re-send the line only when an end moved this much in [m].
+GHOST_LINE_RESEND_M = 0.002
 # Re-place an idle gizmo only when the target moved this much: fewer messages per frame.
 GIZMO_FOLLOW_M = 0.001
 GIZMO_FOLLOW_DOT = 0.99999
@@ -45,8 +52,9 @@ class CameraPreset:
 # The workspace centre: above the middle of the table, between the two containers.
 WORKSPACE_CENTER = (0.55, 0.0, 0.8)
 CAMERA_PRESETS = (
-    # Behind and above the head, high enough to look over it at the whole table.
-    CameraPreset("Operator", (-0.3, 0.0, 2.2), (0.62, 0.0, 0.74)),
+    # Behind and above the head, high enough that the head and arms hide nothing on the
+    # table (tests/backend/viewer/test_view.py casts the rays).
+    CameraPreset("Operator", (-0.1, 0.0, 2.25), (0.6, 0.0, 0.72)),
     CameraPreset("Front", (1.85, 0.0, 1.45), (0.35, 0.0, 0.95)),
     CameraPreset("Top", (0.56, 0.0, 2.45), (0.55, 0.0, 0.72)),
     CameraPreset("Left", (0.45, 1.45, 1.3), WORKSPACE_CENTER),
@@ -140,6 +148,15 @@ class RobotView:
             cast_shadow=False,
             receive_shadow=False,
         )
+        self.line_points = ghost_lines(initial)
+        self.ghost_line = scene.add_line_segments(
+            "/ghost-line",
+            self.line_points,
+            _line_colors(initial.clamped),
+            thickness=GHOST_LINE_PX,
+            thickness_units="screen",
+            visible=_any_segment(self.line_points),
+        )
         self.dragging = [False, False]
         self.gizmos: list[viser.TransformControlsHandle] = []
         if ticket.mode == "drive":
@@ -209,9 +226,21 @@ class RobotView:
                     dtype=np.uint8,
                 )
                 self.ghost.batched_colors = colors
+                self.ghost_line.colors = _line_colors(poses.clamped)
+            self._update_line(scene, ghost_lines(poses))
             for arm, gizmo in enumerate(self.gizmos):
                 if not self.dragging[arm]:
                     self._follow(gizmo, poses.target_pos[arm], poses.target_quat[arm])
+
+    def _update_line(self, scene: viser.SceneApi, points: np.ndarray) -> None:
+        visible = _any_segment(points)
+        if visible != self.ghost_line.visible:
+            self.ghost_line.visible = visible
+        if visible and np.max(np.abs(points - self.line_points)) > GHOST_LINE_RESEND_M:
+            scene._queue_scene_message(
+                SceneNodeUpdateMessage(self.ghost_line.name, {"points": points})
+            )
+            self.line_points = points
 
     @staticmethod
     def _follow(gizmo: viser.TransformControlsHandle, pos: np.ndarray, quat: np.ndarray) -> None:
@@ -219,6 +248,26 @@ class RobotView:
             gizmo.position = pos
         if abs(float(np.dot(np.asarray(gizmo.wxyz), quat))) < GIZMO_FOLLOW_DOT:
             gizmo.wxyz = quat
+
+
+def ghost_lines(poses: Poses) -> np.ndarray:
+    """(2, 2, 3) float32 segments from each measured grasp site to its target in [m]; an arm
+    closer to its target than ``GHOST_LINE_MIN_M`` gets a zero-length segment (not drawn)."""
+    starts = np.asarray(poses.grasp_pos, dtype=np.float32)
+    ends = np.asarray(poses.target_pos, dtype=np.float32).copy()
+    near = np.linalg.norm(ends - starts, axis=1) < GHOST_LINE_MIN_M
+    ends[near] = starts[near]
+    return np.stack([starts, ends], axis=1)
+
+
+def _any_segment(points: np.ndarray) -> bool:
+    return bool(np.any(points[:, 0] != points[:, 1]))
+
+
+def _line_colors(clamped: tuple[bool, bool]) -> np.ndarray:
+    """(2, 2, 3) uint8: each arm's line in its ghost's colour."""
+    rows = [GHOST_CLAMPED_COLOR if c else GHOST_COLOR for c in clamped]
+    return np.repeat(np.array(rows, dtype=np.uint8)[:, None, :], 2, axis=1)
 
 
 def _update_node(

@@ -1,5 +1,9 @@
 """Page routes: each serves one static page of ``webui/``; the page's script signs in and
-calls the API, so the pages themselves hold no data and need no server-side checks."""
+calls the API, so the pages themselves hold no data and need no server-side checks.
+
+The API reference (``/docs``, ``/redoc``) is served the same way, from the Swagger UI and
+ReDoc bundles vendored under ``webui/vendor/``, so it works without reaching a CDN.
+"""
 
 from __future__ import annotations
 
@@ -38,3 +42,31 @@ def robots() -> FileResponse:
 def robot_view(robot_id: str) -> FileResponse:
     """A read-only 3D view of one robot (supervisors and admins)."""
     return _page("robot.html")
+
+
+@router.get("/episodes")
+def episodes() -> FileResponse:
+    """Every episode for labelers, supervisors and admins; a tutor sees their own."""
+    return _page("episodes.html")
+
+
+@router.get("/docs")
+def swagger_ui() -> FileResponse:
+    """The API reference in Swagger UI (try requests from the page)."""
+    return _page("docs.html")
+
+
+@router.get("/redoc")
+def redoc() -> FileResponse:
+    """The API reference in ReDoc (one long, searchable page)."""
+    return _page("redoc.html")
+
+
+@router.get("/favicon.ico")
+def favicon() -> FileResponse:
+    """The site icon, for clients that ask for it by the conventional name."""
+    return FileResponse(
+        WEBUI_DIR / "favicon.svg",
+        media_type="image/svg+xml",
+        headers={"Cache-Control": "public, max-age=86400"},
+    )

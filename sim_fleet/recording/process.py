@@ -137,7 +137,8 @@ class RecorderProcess:
             return
         if self._dead is None:
             self.send_tick()
-            self._outbox.put(None)
+        # None ends the sender, which may wait on the outbox even after the child died.
+        self._outbox.put(None)
         for thread in self._threads:
             thread.join(timeout_s)
         self._process.join(timeout_s)

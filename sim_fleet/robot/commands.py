@@ -21,6 +21,8 @@ COMMAND_FIELDS = {
     "joints": (2, 6),
     "active": (2,),
 }
+# Shorter quaternions are refused: their direction is noise, not an orientation.
+MIN_QUATERNION_NORM = 1e-6
 
 
 class InvalidCommandError(ValueError):
@@ -58,13 +60,18 @@ class RobotCommand:
     _checked: bool = field(default=False, repr=False, compare=False)
 
 
-def _as_array(name: str, value: Any) -> np.ndarray:
-    shape = COMMAND_FIELDS[name]
-    dtype = bool if name == "active" else np.float64
+def checked_array(
+    name: str, value: Any, shape: tuple[int, ...], dtype: Any = np.float64
+) -> np.ndarray:
+    """A copy of `value` as an array of `shape`; float arrays must be finite.
+
+    Raises:
+        InvalidCommandError: naming `name`, on a wrong shape, a non-number or NaN/inf.
+    """
     try:
         # A copy, so later changes to the caller's buffer cannot reach the controller.
         array = np.array(value, dtype=dtype)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise InvalidCommandError(f"{name}: expected numbers of shape {shape}") from exc
     if array.shape != shape:
         raise InvalidCommandError(f"{name}: expected shape {shape}, got {array.shape}")
@@ -72,6 +79,27 @@ def _as_array(name: str, value: Any) -> np.ndarray:
     if dtype is np.float64 and not all(map(math.isfinite, array.ravel().tolist())):
         raise InvalidCommandError(f"{name}: contains a non-finite number (NaN or inf)")
     return array
+
+
+def unit_quaternions(name: str, quat: np.ndarray) -> np.ndarray:
+    """(N, 4) finite quaternions (w, x, y, z) scaled to unit length, in place.
+
+    Raises:
+        InvalidCommandError: naming `name`, when one has (near) zero length.
+    """
+    norm = np.hypot.reduce(quat, axis=1)  # no overflow for large components
+    if not norm.min() >= MIN_QUATERNION_NORM:
+        raise InvalidCommandError(
+            f"{name}: a quaternion has zero length; expected unit quaternions (w, x, y, z)"
+        )
+    quat /= norm[:, None]
+    return quat
+
+
+def _as_array(name: str, value: Any) -> np.ndarray:
+    return checked_array(
+        name, value, COMMAND_FIELDS[name], bool if name == "active" else np.float64
+    )
 
 
 def validate_command(command: RobotCommand) -> RobotCommand:
@@ -119,10 +147,7 @@ def parse_command(payload: Mapping[str, Any]) -> RobotCommand:
         raise InvalidCommandError("joints cannot be combined with pos or quat")
     quat = fields.get("quat")
     if quat is not None:
-        norm = np.sqrt(np.einsum("ij,ij->i", quat, quat))
-        if norm.min() < 1e-6:
-            raise InvalidCommandError("quat: a quaternion has zero length")
-        quat /= norm[:, None]
+        unit_quaternions("quat", quat)
     gripper = fields.get("gripper")
     if gripper is not None:
         low, high = gripper.tolist()

@@ -157,17 +157,3 @@ def test_up_runs_a_healthy_stack_and_ctrl_c_leaves_nothing(tmp_path: Path) -> No
         _close(proc)
     assert status == 0
     assert [pid for pid in tree if _alive(pid)] == [], "no child outlives the stack"
-
-
-@pytest.mark.slow
-def test_a_dying_child_stops_the_stack_with_its_status(tmp_path: Path) -> None:
-    proc, _, _ = _start_stack(tmp_path)
-    tree = _descendants(proc.pid)
-    shard = next(
-        pid for pid in tree if b"fleet" in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-    )
-    os.kill(shard, signal.SIGKILL)
-    status = proc.wait(timeout=30)
-    _close(proc)
-    assert status == 1
-    assert [pid for pid in tree if _alive(pid)] == []

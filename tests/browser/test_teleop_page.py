@@ -106,6 +106,8 @@ def test_tutor_drives_with_keys_finishes_and_sees_the_episode(
 
     page.keyboard.press("KeyN")
     page.wait_for_timeout(200)
+    # Nothing reached the tote, so the page asks before it records a success.
+    page.once("dialog", lambda dialog: dialog.accept())
     page.keyboard.press("KeyY")
     _wait_state(page, "!window.teleop.recording && window.teleop.state.state === 'idle'")
 
@@ -127,7 +129,7 @@ def test_tutor_drives_with_keys_finishes_and_sees_the_episode(
     other.wait_for_url("**/tutor")
     other.goto(f"{api.url}/teleop")
     expect(other.locator("#no-robot")).to_be_visible()
-    other.wait_for_function("window.teleop && window.teleop.socketOpen")
+    other.wait_for_function("() => window.teleop && window.teleop.socketOpen")
     other.evaluate(
         "window.teleop.send({type: 'command', seq: 1, t_client: Date.now(), "
         "kind: 'delta', dpos: [[0.1, 0, 0], [0, 0, 0]]})"

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+import signal
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -13,7 +15,7 @@ import pytest
 from sim_fleet.episode_reader import read_episode
 from sim_fleet.episode_stats import summarize_motion
 from sim_fleet.frames import FrameBatch, RobotFrame
-from sim_fleet.recording.process import RecorderProcess
+from sim_fleet.recording.process import RecorderDied, RecorderProcess
 from tests.sim_fleet.test_recorder import (
     JOINT_NAMES,
     METADATA,
@@ -110,3 +112,27 @@ def test_abort_deletes_the_partial_file(recorder: RecorderProcess, tmp_path: Pat
     with pytest.raises(RuntimeError, match="no open file for this episode"):
         finishing.result(timeout=30)
     assert not list(tmp_path.rglob("*.partial")) and not list(tmp_path.rglob("*.mcap"))
+
+
+def test_a_killed_recorder_fails_its_episodes_and_closes_at_once(
+    recorder: RecorderProcess, tmp_path: Path
+) -> None:
+    remote = recorder.open("ep-1", METADATA, STARTED_AT)
+    recorder.write_frames(["ep-1"], _batch([make_frame(0)]))
+    recorder.send_tick()
+    deadline = time.monotonic() + 10
+    while not list(tmp_path.rglob("*.partial")) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert recorder.pid is not None
+    os.kill(recorder.pid, signal.SIGKILL)
+    while recorder.alive and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with pytest.raises(RecorderDied):
+        recorder.check()
+    with pytest.raises(RecorderDied):
+        remote.finish("success").result(timeout=1)
+    # The shard stops (and its supervisor restarts it) without waiting on the dead child.
+    started = time.monotonic()
+    recorder.close()
+    assert time.monotonic() - started < 5.0
+    assert list(tmp_path.rglob("*.partial")), "the partial file stays for recovery"

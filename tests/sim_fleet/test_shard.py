@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -153,6 +154,58 @@ def test_non_finite_and_misshapen_commands_are_refused_with_a_reason(
     assert "shape" in (shard.by_id[rid].last_error or "")
     assert np.allclose(shard.world.frame(0).target_pos, before)
     assert shard.by_id[rid].rejected == 2
+
+
+def test_a_zero_quaternion_hand_command_is_refused_and_hand_mode_keeps_working(
+    shard: Shard, redis_client: redis.Redis
+) -> None:
+    rid = "s00-r000"
+    _start(redis_client, shard, rid)
+    home = shard.world.frame(0).target_pos.copy()
+    still, identity = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], [[1.0, 0, 0, 0], [1.0, 0, 0, 0]]
+    zero = [[0.0, 0, 0, 0], [1.0, 0, 0, 0]]
+    _command(redis_client, rid, seq=1, session="S1", kind="hand", hand_pos=still, hand_quat=zero)
+    _ticks(shard, 2)
+    assert "hand_quat: a quaternion has zero length" in (shard.by_id[rid].last_error or "")
+    assert shard.by_id[rid].rejected == 1 and shard.by_id[rid].hand == [None, None]
+    # The mapping begins at the next valid command and follows the hand from there.
+    for seq, dx in ((2, 0.0), (3, 0.05)):
+        moved = [[dx, 0.0, 0.0], [0.0, 0.0, 0.0]]
+        _command(
+            redis_client, rid, seq=seq, session="S1", kind="hand", hand_pos=moved,
+            hand_quat=identity,
+        )  # fmt: skip
+        _ticks(shard, 2)
+    assert shard.by_id[rid].last_seq == 3 and shard.by_id[rid].rejected == 1
+    target = shard.world.frame(0).target_pos
+    assert np.allclose(target[0] - home[0], [0.05, 0.0, 0.0], atol=1e-6)
+    assert np.allclose(target[1], home[1], atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("seq", "t_client", "reason"),
+    [
+        (float("nan"), 0.0, "seq: expected an integer"),
+        ("7", 0.0, "seq: expected an integer"),
+        (True, 0.0, "seq: expected an integer"),
+        (2**63, 0.0, r"seq: expected an integer in \[0, 2\^63\)"),
+        (5, float("inf"), "t_client: expected a finite number"),
+        (5, "soon", "t_client: expected a finite number"),
+    ],
+)
+def test_a_command_with_a_bad_seq_or_client_time_is_refused_and_the_shard_ticks_on(
+    shard: Shard, redis_client: redis.Redis, seq: Any, t_client: Any, reason: str
+) -> None:
+    rid = "s00-r000"
+    _start(redis_client, shard, rid)
+    target = shard.world.frame(0).target_pos.tolist()
+    _command(redis_client, rid, seq=seq, t_client=t_client, session="S1", kind="target", pos=target)
+    _ticks(shard, 2)
+    assert re.search(reason, shard.by_id[rid].last_error or ""), shard.by_id[rid].last_error
+    assert shard.by_id[rid].last_seq == -1
+    _command(redis_client, rid, seq=6, session="S1", kind="target", pos=target)
+    _ticks(shard, 2)
+    assert shard.by_id[rid].last_seq == 6, "the robot takes the next good command"
 
 
 def test_state_is_published_with_the_last_applied_seq(
@@ -348,6 +401,83 @@ def test_shard_killed_mid_episode_is_recovered_on_restart(
     episode = read_episode(tmp_path / recovered["file_path"])
     assert 0 < len(episode.t_s) == recovered["frame_count"] <= 7.5 * 50
     assert not list(tmp_path.rglob("*.mcap.partial"))
+
+
+def _registry_state(client: redis.Redis, rid: str) -> str:
+    return bus.decode_registry({rid: client.hget(bus.ROBOTS_KEY, rid)})[0].state
+
+
+def test_a_refused_control_request_is_a_fault_event_and_leaves_the_robot_as_it_was(
+    shard: Shard, redis_client: redis.Redis
+) -> None:
+    rid = "s00-r000"
+    _control(redis_client, rid, "assign", task="pick_place", session="S1", seed=3)
+    _ticks(shard, 2)
+    _control(redis_client, rid, "reset", task="juggle")
+    _control(redis_client, rid, "reset", seed=-1)
+    _ticks(shard, 2)
+    faults = [body for kind, body in _events(redis_client) if kind == "fault"]
+    assert [f["request"] for f in faults] == ["reset", "reset"]
+    assert "juggle" in faults[0]["reason"] and "seed" in faults[1]["reason"]
+    assert all(f["state"] == "idle" and f["at"] > 0 for f in faults)
+    slot = shard.by_id[rid]
+    assert (slot.state, slot.task, slot.seed, slot.session) == ("idle", "pick_place", 3, "S1")
+    _control(redis_client, rid, "start_episode", session="S1")
+    _ticks(shard, 2)
+    assert slot.state == "teleop", "the robot still works"
+
+
+def test_a_robot_whose_reset_failed_is_in_fault_until_the_next_reset(
+    shard: Shard, redis_client: redis.Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rid = "s00-r000"
+    _start(redis_client, shard, rid)
+    # The physics reset fails once, as a broken model or layout would make it.
+    reset = shard.world.reset
+
+    def failing_reset(*args: Any, **kwargs: Any) -> Any:
+        monkeypatch.setattr(shard.world, "reset", reset)
+        raise RuntimeError("layout failed")
+
+    monkeypatch.setattr(shard.world, "reset", failing_reset)
+    _control(redis_client, rid, "stop_episode", outcome="success")
+    _ticks(shard, 2)
+    fault = next(body for kind, body in _events(redis_client) if kind == "fault")
+    assert fault["reason"] == "control request failed: layout failed"
+    assert fault["request"] == "stop_episode" and fault["state"] == "fault"
+    assert shard.by_id[rid].state == "fault" and _registry_state(redis_client, rid) == "fault"
+    target = shard.world.frame(0).target_pos.copy()
+    _command(redis_client, rid, seq=1, session="S1", kind="target", pos=(target + 0.05).tolist())
+    _control(redis_client, rid, "start_episode", session="S1")
+    _ticks(shard, 3)
+    assert shard.by_id[rid].state == "fault" and shard.by_id[rid].recorder is None
+    assert np.allclose(shard.world.frame(0).target_pos, target), "no command is applied"
+    _control(redis_client, rid, "reset", reason="fault")
+    _ticks(shard, 2)
+    assert shard.by_id[rid].state == "idle" and _registry_state(redis_client, rid) == "idle"
+    assert shard.by_id[rid].session == "S1", "the tutor keeps the robot"
+
+
+def test_the_pending_event_is_fsynced_before_its_rename_and_its_folder_after(
+    shard: Shard, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    synced: list[str] = []
+    fsync = os.fsync
+
+    def recording_fsync(fd: int) -> None:
+        synced.append(os.readlink(f"/proc/self/fd/{fd}"))
+        fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", recording_fsync)
+    folder = tmp_path / "episodes" / "2026" / "01" / "01"
+    folder.mkdir(parents=True)
+    (folder / "ep1.mcap").write_bytes(b"mcap")
+    shard._announce_finished(folder / "ep1.mcap", {"episode_id": "ep1", "robot_id": "s00-r000"})
+    assert [p for p in synced if "ep1" in p or p == str(folder)] == [
+        str(folder / "ep1.mcap.event.json.tmp"),
+        str(folder),
+    ]
+    assert not list(folder.glob("*.event.json*")), "removed once Redis had the event"
 
 
 @pytest.mark.slow

@@ -2,10 +2,30 @@
 
 export class ApiError extends Error {
   constructor(status, body) {
-    super(body?.error?.message || `HTTP ${status}`);
+    super(messageOf(status, body));
     this.status = status;
     this.code = body?.error?.code;
   }
+}
+
+// A sentence for the page, whatever the body: the API's message, else a description of the
+// status. Never a raw JSON value or list.
+function messageOf(status, body) {
+  const message = body?.error?.message ?? body?.detail;
+  if (typeof message === 'string' && message) return message;
+  return {
+    401: 'You are signed out; sign in again.',
+    403: 'Your account may not open this.',
+    404: 'Not found.',
+    429: 'Too many requests; wait a moment and try again.',
+  }[status] || `The server answered with status ${status}.`;
+}
+
+// The text to show for any error a page catches (an ApiError, a network failure, a bug).
+export function errorText(err) {
+  if (err instanceof ApiError) return err.message;
+  if (err instanceof TypeError) return 'The server cannot be reached; check the connection.';
+  return String(err?.message || err);
 }
 
 function csrfToken() {
@@ -31,6 +51,28 @@ export function hasRole(user, ...roles) {
   return user.roles.includes('admin') || roles.some((r) => user.roles.includes(r));
 }
 
+// Every page a user's roles open, in the order the landing page lists them: [path, nav
+// label, what it is for]. Admins get all of them.
+export function destinations(user) {
+  const out = [];
+  if (hasRole(user, 'tutor')) {
+    out.push(
+      ['/tutor', 'Tutor home', 'Tutor home: join the queue, your robot, your episodes'],
+      ['/teleop', 'Teleop', 'Teleop: drive the robot you were given'],
+    );
+  }
+  if (hasRole(user, 'supervisor')) {
+    out.push(['/robots', 'Robots', 'Robots: the fleet, watch any robot in 3D']);
+  }
+  if (hasRole(user, 'labeler', 'supervisor')) {
+    out.push(['/episodes', 'Episodes', 'Episodes: every recorded episode, its outcome and file']);
+  }
+  if (hasRole(user, 'admin')) {
+    out.push(['/docs', 'API', 'API reference: every endpoint, try it from the page']);
+  }
+  return out;
+}
+
 // The signed-in user, or a redirect to the sign-in page that comes back here.
 export async function requireUser() {
   try {
@@ -53,10 +95,7 @@ export async function logout() {
 export function renderNav(user) {
   const nav = document.getElementById('nav');
   if (!nav) return;
-  const links = [];
-  if (hasRole(user, 'tutor')) links.push(['/tutor', 'Tutor home'], ['/teleop', 'Teleop']);
-  if (hasRole(user, 'supervisor')) links.push(['/robots', 'Robots']);
-  nav.replaceChildren(...links.map(([href, label]) => {
+  nav.replaceChildren(...destinations(user).map(([href, label]) => {
     const a = document.createElement('a');
     a.href = href;
     a.textContent = label;

@@ -9,6 +9,10 @@ import { GamepadSource, GizmoSource, KeyboardSource, mergeIntents } from './inpu
 export const TICK_MS = 20;
 export const DEADMAN_MS = 200;
 const DRIVABLE = new Set(['teleop', 'hold']);
+// A start or finish the robot has not answered within this long is given up on.
+export const PENDING_TIMEOUT_MS = 20000;
+export const UNDETECTED_SUCCESS =
+  'The simulator did not detect success. Mark as success anyway?';
 
 function poseOf(state, arm) {
   return {
@@ -52,6 +56,8 @@ export class TeleopController {
     this.lastSentAt = -Infinity;
     this.sent = 0;
     this.marks = 0;
+    // The start or finish sent and not yet reflected in a state: the robot is resetting.
+    this.pending = null;
     this.latency = new LatencyMeter();
     this.stateTimes = [];
     this.lastTick = performance.now();
@@ -69,6 +75,7 @@ export class TeleopController {
     const now = performance.now();
     const dtS = Math.min((now - this.lastTick) / 1000, 0.1);
     this.lastTick = now;
+    if (this.pending) this.settlePending(this.state);
     const targets = this.state ? [poseOf(this.state, 0), poseOf(this.state, 1)] : [null, null];
     const intent = mergeIntents(this.sources.map((s) => s.poll(dtS, { targets, clutch: this.clutch })));
     this.clutch = intent.clutch;
@@ -106,11 +113,12 @@ export class TeleopController {
     }
   }
 
-  action(name) {
+  // `confirmed`: the tutor already agreed to mark a success the simulator did not detect.
+  action(name, confirmed = false) {
     if (!this.robotId) return;
     if (name === 'start') {
-      if (this.state && this.state.state === 'idle' && !this.state.episode_id) {
-        this.socket.send({ type: 'start' });
+      if (this.state && this.state.state === 'idle' && !this.state.episode_id && !this.pending) {
+        if (this.socket.send({ type: 'start' })) this.setPending('start');
       }
       return;
     }
@@ -120,10 +128,32 @@ export class TeleopController {
       this.socket.send({ type: 'subtask', name: names[this.marks] ?? null });
       this.marks += 1;
       this.notify({ type: 'toast', text: `subtask ${this.marks} marked done` });
+    } else if (name === 'success' && !confirmed && !(this.state && this.state.success)) {
+      this.notify({ type: 'confirm', name, text: UNDETECTED_SUCCESS });
     } else if (name === 'success' || name === 'failure') {
-      this.socket.send({ type: 'finish', outcome: name });
+      if (this.socket.send({ type: 'finish', outcome: name })) this.setPending('finish');
     } else if (name === 'discard') {
-      this.socket.send({ type: 'discard' });
+      if (this.socket.send({ type: 'discard' })) this.setPending('finish');
+    }
+  }
+
+  setPending(kind) {
+    this.pending = { kind, since: performance.now() };
+    this.notify(this.status()); // now, not at the next snapshot: a reset can be that short
+  }
+
+  // Whether the state shows the pending start or finish done (or it is given up on).
+  settlePending(state) {
+    const p = this.pending;
+    if (!p) return;
+    const done = p.kind === 'start'
+      ? Boolean(state && state.episode_id && DRIVABLE.has(state.state))
+      : Boolean(state && !state.episode_id && state.state === 'idle');
+    if (done) {
+      this.pending = null;
+    } else if (performance.now() - p.since > PENDING_TIMEOUT_MS) {
+      this.pending = null;
+      this.notify({ type: 'toast', text: 'the robot did not answer; try again' });
     }
   }
 
@@ -136,6 +166,12 @@ export class TeleopController {
     this.robotId = null;
     this.assignment = null;
     this.state = null;
+    this.pending = null;
+  }
+
+  // The server refused something: nothing is pending any more.
+  onError() {
+    this.pending = null;
   }
 
   onState(state) {
@@ -145,6 +181,7 @@ export class TeleopController {
     while (this.stateTimes.length > 50) this.stateTimes.shift();
     const wasRecording = this.recording;
     this.state = state;
+    this.settlePending(state);
     if (wasRecording !== this.recording) this.resetEpisode();
   }
 
@@ -166,6 +203,8 @@ export class TeleopController {
       type: 'status',
       robotId: this.robotId,
       recording: this.recording,
+      // 'start' or 'finish' while the robot resets for it, 'reset' for any other reset.
+      pending: this.pending ? this.pending.kind : (s && s.state === 'resetting' ? 'reset' : null),
       state: s && {
         state: s.state, episode_id: s.episode_id, ee_pos: s.ee_pos, gripper: s.gripper,
         target_pos: s.target_pos, target_quat: s.target_quat,

@@ -1,6 +1,7 @@
 // The fleet for supervisors: every robot, its state, and a link to its read-only 3D view.
 
 import { api, renderNav, requireUser } from './api.js';
+import { renderFault } from './faults.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -18,6 +19,7 @@ async function refresh() {
     row.insertCell().append(state);
     row.insertCell().textContent = robot.task || '—';
     row.insertCell().textContent = String(robot.shard);
+    renderFault(row.insertCell(), robot.last_fault);
     const link = document.createElement('a');
     link.href = `/robots/${encodeURIComponent(robot.id)}`;
     link.textContent = 'View in 3D';

@@ -17,6 +17,7 @@ socket
   .on('released', () => ctl.onReleased())
   .on('state', (m) => ctl.onState(m))
   .on('episode', () => ctl.resetEpisode())
+  .on('error', (m) => { if (m.code !== 'rate_limited') ctl.onError(); })
   .on('viewer_target', (m) => { if (m.robot_id === ctl.robotId) ctl.gizmo.onViewerTarget(m); })
   .on('*', (m) => { if (FORWARDED.includes(m.type)) post({ type: 'server', message: m }); })
   .on('open', () => post({ type: 'socket', open: true }))
@@ -31,7 +32,7 @@ self.onmessage = ({ data }) => {
   } else if (data.type === 'gamepad') {
     ctl.gamepad.update(data.snapshot);
   } else if (data.type === 'action') {
-    ctl.action(data.name);
+    ctl.action(data.name, Boolean(data.confirmed));
   } else if (data.type === 'send') {
     socket.send(data.message);
   }

@@ -3,7 +3,7 @@
 // The control loop and the tutor socket run in a worker (`teleop-worker.js`); this thread
 // draws, forwards keyboard and gamepad input to it and renders its status snapshots.
 
-import { api, formatDuration, hasRole, renderNav, requireUser } from './api.js';
+import { api, errorText, formatDuration, hasRole, renderNav, requireUser } from './api.js';
 import { forwardKeys, readGamepad } from './devices.js';
 import { GAMEPAD_MAP, KEY_MAP } from './input.js';
 
@@ -33,9 +33,14 @@ function keyTable(rows) {
   return body;
 }
 
-function showNoRobot(text) {
+// `notice`: what happened to the last robot, shown until the next assignment.
+function showNoRobot(text, notice = null) {
   $('no-robot').hidden = false;
   $('no-robot-text').textContent = text;
+  if (notice !== null) {
+    $('no-robot-notice').textContent = notice;
+    $('no-robot-notice').hidden = !notice;
+  }
   $('robot-id').textContent = '—';
   $('task-title').textContent = 'No robot assigned';
   $('view-mode').textContent = '';
@@ -49,6 +54,7 @@ function showNoRobot(text) {
 async function showAssignment(message) {
   const access = await api(`/api/viewer/${encodeURIComponent(message.robot_id)}`);
   $('no-robot').hidden = true;
+  $('no-robot-notice').hidden = true;
   $('robot-id').textContent = message.robot_id;
   $('task-title').textContent = (message.task || 'task').replaceAll('_', ' ');
   $('instructions').textContent = message.instructions || '';
@@ -76,7 +82,8 @@ function render(status) {
   $('hud-hold').hidden = !status.holding;
   $('hud-clutch').hidden = !status.clutch;
   $('hud-clamp').hidden = !(s && s.clamped && s.clamped.some(Boolean));
-  $('btn-start').disabled = !(s && s.state === 'idle' && !s.episode_id);
+  $('btn-start').disabled = !(s && s.state === 'idle' && !s.episode_id) || Boolean(status.pending);
+  showBusy(status.robotId ? BUSY_TEXT[status.pending] : undefined);
   for (const id of ['btn-subtask', 'btn-success', 'btn-failure', 'btn-discard']) {
     $(id).disabled = !status.recording;
   }
@@ -99,6 +106,62 @@ function render(status) {
   $('conn').textContent = status.socketOpen ? 'connected' : 'reconnecting…';
 }
 
+// What the robot is doing while it cannot be driven, by the controller's `pending`.
+const BUSY_TEXT = {
+  start: 'Resetting the workcell for a new episode…',
+  finish: 'Saving the episode and resetting…',
+  reset: 'Resetting…',
+};
+
+// The busy banner stays up at least this long, so a quick reset reads as one, not a flicker.
+const BUSY_MIN_MS = 600;
+let busySince = 0;
+
+function showBusy(text) {
+  const banner = $('busy');
+  if (text) {
+    if (banner.hidden) busySince = performance.now();
+    $('busy-text').textContent = text;
+    banner.hidden = false;
+  } else if (!banner.hidden && performance.now() - busySince >= BUSY_MIN_MS) {
+    banner.hidden = true;
+  }
+}
+
+// While the socket is gone the robot is kept for the grace period, then released: count it
+// down so the tutor knows how long they have (the server has the last word on reconnect).
+class OfflineCountdown {
+  constructor() { this.timer = null; this.since = 0; this.graceS = null; }
+
+  start(graceS) {
+    if (this.timer !== null) return;
+    this.graceS = graceS;
+    this.since = Date.now();
+    this.render();
+    this.timer = setInterval(() => this.render(), 250);
+    $('offline').hidden = false;
+  }
+
+  stop() {
+    clearInterval(this.timer);
+    this.timer = null;
+    $('offline').hidden = true;
+  }
+
+  render() {
+    const text = $('offline-text');
+    if (this.graceS == null) {
+      text.textContent = 'Connection lost: reconnecting…';
+      return;
+    }
+    const left = Math.ceil(this.graceS - (Date.now() - this.since) / 1000);
+    text.textContent = left > 0
+      ? `Connection lost: reconnecting… your robot is kept for ${left} s more.`
+      : `Connection lost for more than ${this.graceS} s: the episode ends as a failure `
+        + 'and the robot goes back to the fleet.';
+  }
+}
+
 async function main() {
   const user = await requireUser();
   renderNav(user);
@@ -115,6 +178,8 @@ async function main() {
   const teleop = { robotId: null, recording: false, state: null, latency: null, status: null };
   teleop.send = (message) => post({ type: 'send', message });
   window.teleop = teleop;
+  const offline = new OfflineCountdown();
+  let graceS = null;
 
   worker.onmessage = ({ data }) => {
     if (data.type === 'status') {
@@ -125,17 +190,29 @@ async function main() {
       render(data);
     } else if (data.type === 'toast') {
       toast(data.text);
+    } else if (data.type === 'confirm') {
+      post({ type: 'blur' }); // the dialog takes the keys: none stays held
+      if (window.confirm(data.text)) post({ type: 'action', name: data.name, confirmed: true });
     } else if (data.type === 'socket') {
       teleop.socketOpen = data.open;
+      if (data.open) offline.stop();
+      else if (teleop.robotId) offline.start(graceS);
     } else if (data.type === 'server') {
       const m = data.message;
-      if (m.type === 'assigned') showAssignment(m).catch((err) => toast(err.message));
-      else if (m.type === 'released') showNoRobot(`Robot released (${m.reason}). Join the queue again.`);
-      else if (m.type === 'queue' && m.status === 'waiting') {
+      if (m.type === 'assigned') {
+        graceS = m.grace_s ?? graceS;
+        showAssignment(m).catch((err) => toast(errorText(err)));
+      } else if (m.type === 'released') {
+        offline.stop();
+        showNoRobot('No robot assigned: join the queue on Tutor home.',
+          m.message || `The robot was released (${m.reason}).`);
+      } else if (m.type === 'queue' && m.status === 'waiting') {
         const wait = m.estimated_wait_s != null ? `, about ${formatDuration(m.estimated_wait_s)}` : '';
         showNoRobot(`In the queue: position ${m.position}${wait}.`);
       } else if (m.type === 'episode') {
-        toast(m.status === 'started' ? 'episode started: drive!' : `episode finished: ${m.outcome || 'done'}`);
+        toast(m.status === 'started' ? 'episode started: drive!'
+          : m.status === 'recovered' ? 'the robot restarted: what was recorded is kept as a recovered episode'
+            : `episode finished: ${m.outcome || 'done'}`);
       } else if (m.type === 'error') toast(m.message);
     }
   };

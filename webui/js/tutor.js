@@ -1,6 +1,9 @@
 // Tutor home: join or leave the queue, see the robot you got, list your episodes.
 
-import { api, formatDuration, hasRole, renderNav, requireUser } from './api.js';
+import {
+  api, destinations, errorText, formatDuration, hasRole, renderNav, requireUser,
+} from './api.js';
+import { outcomeBadge } from './outcome.js';
 import { TutorSocket } from './socket.js';
 
 const $ = (id) => document.getElementById(id);
@@ -20,6 +23,12 @@ function showQueue(status) {
   $('btn-join').disabled = ['waiting', 'assigned'].includes(status.status);
 }
 
+// Something the tutor must read, that stays until they act (join again).
+function showNotice(text) {
+  $('queue-notice').textContent = text || '';
+  $('queue-notice').hidden = !text;
+}
+
 function showRobot(assigned) {
   $('robot-none').hidden = Boolean(assigned);
   $('robot-assigned').hidden = !assigned;
@@ -29,16 +38,9 @@ function showRobot(assigned) {
   $('robot-instructions').textContent = assigned.instructions || '';
 }
 
-function outcomeCell(episode) {
-  const span = document.createElement('span');
-  const label = episode.outcome || episode.status;
-  span.className = `badge ${label}`;
-  span.textContent = label;
-  return span;
-}
-
-async function refreshEpisodes() {
-  const page = await api('/api/episodes?limit=20');
+async function refreshEpisodes(user) {
+  // My episodes are mine, even for staff (who see everyone's on the Episodes page).
+  const page = await api(`/api/episodes?limit=20&tutor_id=${user.id}`);
   const body = $('episodes').tBodies[0];
   body.replaceChildren();
   for (const e of page.items) {
@@ -48,7 +50,7 @@ async function refreshEpisodes() {
     row.insertCell().textContent = e.task;
     row.insertCell().textContent = e.robot_id;
     row.insertCell().textContent = formatDuration(e.duration_s);
-    row.insertCell().append(outcomeCell(e));
+    row.insertCell().append(outcomeBadge(e));
     row.insertCell().textContent = String(e.markers.filter((m) => m.source === 'tutor').length);
   }
   if (!page.items.length) {
@@ -58,14 +60,32 @@ async function refreshEpisodes() {
     cell.textContent = 'No episodes yet.';
   }
   $('episodes-total').textContent = `${page.total} in all`;
+  $('episodes-error').textContent = '';
+}
+
+function showNotTutor(user) {
+  for (const id of ['queue-card', 'robot-card', 'episodes-card']) $(id).hidden = true;
+  $('not-tutor-links').replaceChildren(...destinations(user).map(([href, , text]) => {
+    const li = document.createElement('li');
+    const a = document.createElement('a');
+    a.href = href;
+    a.textContent = text;
+    li.append(a);
+    return li;
+  }));
+  if (!$('not-tutor-links').children.length) {
+    const li = document.createElement('li');
+    li.textContent = 'Nothing yet: your account has no role.';
+    $('not-tutor-links').append(li);
+  }
+  $('not-tutor').hidden = false;
 }
 
 async function main() {
   const user = await requireUser();
   renderNav(user);
   if (!hasRole(user, 'tutor')) {
-    $('queue-status').textContent = 'The queue is for tutors.';
-    $('join-form').hidden = true;
+    showNotTutor(user);
     return;
   }
   const tasks = await api('/api/tasks');
@@ -81,9 +101,14 @@ async function main() {
   const socket = new TutorSocket();
   socket
     .on('queue', showQueue)
-    .on('assigned', (m) => { showRobot(m); showQueue({ status: 'assigned' }); })
-    .on('released', () => { showRobot(null); showQueue({ status: 'none' }); })
-    .on('episode', (m) => { if (m.status === 'finished') refreshEpisodes(); })
+    .on('assigned', (m) => { showNotice(''); showRobot(m); showQueue({ status: 'assigned' }); })
+    .on('released', (m) => {
+      showRobot(null);
+      showQueue({ status: 'none' });
+      if (m.message) showNotice(m.message);
+      refreshEpisodes(user).catch(() => null);
+    })
+    .on('episode', (m) => { if (m.status === 'finished') refreshEpisodes(user).catch(() => null); })
     .on('error', (m) => { $('queue-error').textContent = m.message; })
     .connect();
   // REST for the changes (they work before the socket is up); the socket brings the news.
@@ -91,11 +116,12 @@ async function main() {
     $('queue-error').textContent = '';
     try {
       const status = await api(path, { method: 'POST', body });
+      showNotice('');
       showQueue(status);
       if (status.session) showRobot({ robot_id: status.session.robot_id, task: status.session.task });
       if (status.status === 'left') showRobot(null);
     } catch (err) {
-      $('queue-error').textContent = err.message;
+      $('queue-error').textContent = errorText(err);
     }
   };
   $('join-form').addEventListener('submit', (event) => {
@@ -104,8 +130,11 @@ async function main() {
     change('/api/queue/join', { tasks: task ? [task] : [] });
   });
   $('btn-leave').addEventListener('click', () => change('/api/queue/leave'));
-  await refreshEpisodes();
-  setInterval(() => refreshEpisodes().catch(() => null), 10000);
+  const refresh = () => refreshEpisodes(user).catch((err) => {
+    $('episodes-error').textContent = errorText(err);
+  });
+  await refresh();
+  setInterval(refresh, 10000);
 }
 
-main();
+main().catch((err) => { $('queue-error').textContent = errorText(err); });

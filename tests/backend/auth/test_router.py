@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import datetime as dt
+
 import httpx
 import pytest
 from sqlalchemy.orm import Session
 
+from backend.auth import service
 from tests.factories import PASSWORD, bearer, login, make_user, token_for
 
 
@@ -131,3 +134,78 @@ def test_login_is_rate_limited(http: httpx.Client, db: Session, attempts: int) -
     res = http.post("/api/auth/login", json={"username": user.username, "password": PASSWORD})
     assert res.status_code == 429
     assert "retry" in res.json()["error"]["message"]
+    assert 1 <= int(res.headers["Retry-After"]) <= 60
+
+
+def test_token_expiry_is_validated_and_an_expired_token_is_refused(
+    http: httpx.Client, db: Session
+) -> None:
+    user = make_user(db, "tutor")
+    token = token_for(db, user)
+    week = http.post(
+        "/api/auth/tokens", json={"name": "ci", "expires_in_days": 7}, headers=bearer(token)
+    )
+    assert week.status_code == 201
+    expires = dt.datetime.fromisoformat(week.json()["expires_at"])
+    assert dt.timedelta(days=6.9) < expires - dt.datetime.now(dt.UTC) <= dt.timedelta(days=7)
+    for bad, expected in [
+        ({"expires_in_days": 0}, "greater than or equal to 1"),
+        ({"expires_at": "2001-01-01T00:00:00Z"}, "in the future"),
+        ({"expires_at": "2099-01-01T00:00:00"}, "time zone"),
+        ({"expires_at": 4102444800}, "ISO 8601"),
+        ({"expires_in_days": 3, "expires_at": "2099-01-01T00:00:00Z"}, "not both"),
+    ]:
+        res = http.post("/api/auth/tokens", json={"name": "x", **bad}, headers=bearer(token))
+        assert res.status_code == 422, bad
+        assert expected in str(res.json()["error"]["detail"]), res.json()
+
+    raw, row = service.create_api_token(db, user, "old")
+    row.expires_at = dt.datetime.now(dt.UTC) - dt.timedelta(seconds=1)
+    db.commit()
+    refused = http.get("/api/auth/me", headers=bearer(raw))
+    assert refused.status_code == 401
+    assert "token expired" in refused.json()["error"]["message"]
+
+
+def test_active_tokens_per_user_are_capped(http: httpx.Client, db: Session) -> None:
+    user = make_user(db, "tutor")
+    token = token_for(db, user)  # 1 of 20
+    _, expired = service.create_api_token(db, user, "expired")  # does not count
+    expired.expires_at = dt.datetime.now(dt.UTC) - dt.timedelta(days=1)
+    db.commit()
+    for k in range(19):
+        res = http.post("/api/auth/tokens", json={"name": f"t{k}"}, headers=bearer(token))
+        assert res.status_code == 201
+    over = http.post("/api/auth/tokens", json={"name": "one-too-many"}, headers=bearer(token))
+    assert over.status_code == 409
+    assert "20 active API tokens" in over.json()["error"]["message"]
+    assert over.json()["error"]["detail"] == {"active_tokens": 20, "limit": 20}
+    assert http.delete(f"/api/auth/tokens/{res.json()['id']}", headers=bearer(token)).is_success
+    again = http.post("/api/auth/tokens", json={"name": "replacement"}, headers=bearer(token))
+    assert again.status_code == 201
+
+
+def test_password_change_needs_the_current_password_and_a_new_one(
+    http: httpx.Client, db: Session
+) -> None:
+    user = make_user(db, "tutor")
+    csrf = login(http, user.username)
+    headers = {"X-CSRF-Token": csrf}
+    short = http.post(
+        "/api/auth/password",
+        json={"current_password": PASSWORD, "new_password": "short"},
+        headers=headers,
+    )
+    assert short.status_code == 422
+    same = http.post(
+        "/api/auth/password",
+        json={"current_password": PASSWORD, "new_password": PASSWORD},
+        headers=headers,
+    )
+    assert same.status_code == 422 and "current one" in same.json()["error"]["message"]
+    no_csrf = http.post(
+        "/api/auth/password",
+        json={"current_password": PASSWORD, "new_password": "a-new-long-password"},
+    )
+    assert no_csrf.status_code == 403 and "X-CSRF-Token" in no_csrf.json()["error"]["message"]
+    assert http.get("/api/auth/me").status_code == 200

@@ -130,6 +130,39 @@ def test_malformed_and_oversized_messages_get_errors_and_the_socket_stays_open(
         tutor.close()
 
 
+def test_bad_quaternions_binary_frames_and_huge_seqs_are_refused_and_hand_mode_keeps_working(
+    api: ApiServer, db: Session, fleet: subprocess.Popen[bytes]
+) -> None:
+    tutor, _, _ = _tutor(db, api)
+    still, identity = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], [[1.0, 0, 0, 0], [1.0, 0, 0, 0]]
+    try:
+        tutor.send(type="join", tasks=["pick_place"])
+        tutor.wait_for("assigned")
+        tutor.send(type="start")
+        home = tutor.wait_for("state", state="teleop")["target_pos"]
+        zero = [[0.0, 0.0, 0.0, 0.0], [1.0, 0, 0, 0]]
+        tutor.command(kind="hand", hand_pos=still, hand_quat=zero)
+        error = tutor.wait_for("error")
+        assert error["code"] == "invalid_message" and "hand_quat" in error["message"]
+        assert "zero length" in error["message"]
+        tutor.ws.send(b"\x93\x01\x02")
+        error = tutor.wait_for("error")
+        assert error["code"] == "binary_not_supported" and "text frame" in error["expected"]
+        tutor.send(type="command", seq=2**64, t_client=0, kind="target", gripper=[1, 1])
+        error = tutor.wait_for("error")
+        assert error["code"] == "invalid_message" and error["message"].startswith("command.seq")
+        # The socket is still open and hand mode starts cleanly from the next valid command.
+        # (Latest wins on the bus: the first pose must be applied before the second is sent.)
+        tutor.wait_for("state", seq=tutor.command(kind="hand", hand_pos=still, hand_quat=identity))
+        moved = [[0.05, 0.0, 0.0], [0.0, 0.0, 0.0]]
+        seq = tutor.command(kind="hand", hand_pos=moved, hand_quat=identity)
+        state = tutor.wait_for("state", seq=seq)
+        assert np.allclose(np.subtract(state["target_pos"], home), [0.05] + [0.0] * 5, atol=1e-4)
+        assert state["rejected"] == 0
+    finally:
+        tutor.close()
+
+
 def test_socket_requires_credentials_and_the_tutor_role(api: ApiServer, db: Session) -> None:
     ws_url = api.url.replace("http://", "ws://") + "/api/teleop/ws"
     from websockets.sync.client import connect

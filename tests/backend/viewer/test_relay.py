@@ -8,7 +8,6 @@ import time
 import httpx
 from sqlalchemy.orm import Session
 
-from backend.viewer import tickets
 from tests.backend.teleop.tutor import Tutor
 from tests.backend.viewer.hand import ViewerHand
 from tests.factories import bearer, make_user, token_for
@@ -61,10 +60,7 @@ def test_only_the_assigned_tutor_drives_and_supervisors_watch(
         assert _refusal(url, None)[0] == 4401
         assert _refusal(url, other_token)[0] == 4403
         assert _refusal(url, labeler_token)[0] == 4403
-        # The viewer's own port is useless without a ticket the API signed.
-        assert _refusal(f"{viewer}/?ticket=forged.ticket", None)[0] == 4403
-        expired = tickets.mint("dfactory-development-secret-change-me", robot, 1, "watch", ttl_s=-1)
-        assert _refusal(f"{viewer}/?ticket={expired}", None)[0] == 4403
+        # The viewer's own port is useless without a ticket the API signed: test_gate.py.
 
         tutor.send(type="start")
         state = tutor.wait_for("state", state="teleop")

@@ -1,0 +1,85 @@
+// Episodes: every recorded episode for labelers, supervisors and admins (a tutor's own for a
+// tutor), newest first, with filters, the outcome next to the simulator's check, the file.
+
+import { api, errorText, formatDuration, hasRole, renderNav, requireUser } from './api.js';
+import { outcomeBadge } from './outcome.js';
+
+const $ = (id) => document.getElementById(id);
+const PAGE = 50;
+let offset = 0;
+
+function query() {
+  const params = new URLSearchParams({ limit: String(PAGE), offset: String(offset) });
+  for (const [key, value] of new FormData($('filters'))) {
+    if (String(value).trim()) params.set(key, String(value).trim());
+  }
+  return params;
+}
+
+function fileCell(episode) {
+  if (!episode.download_url) return document.createTextNode('—');
+  const a = document.createElement('a');
+  a.href = episode.download_url;
+  a.textContent = episode.bytes ? `${(episode.bytes / 1e6).toFixed(1)} MB` : 'download';
+  return a;
+}
+
+async function refresh() {
+  const page = await api(`/api/episodes?${query()}`);
+  const body = $('episodes').tBodies[0];
+  body.replaceChildren();
+  for (const e of page.items) {
+    const row = body.insertRow();
+    row.dataset.episode = e.id;
+    row.insertCell().textContent = new Date(e.started_at).toLocaleString();
+    row.insertCell().textContent = e.task;
+    row.insertCell().textContent = e.robot_id;
+    row.insertCell().textContent = e.tutor_id == null ? '—' : `#${e.tutor_id}`;
+    row.insertCell().textContent = formatDuration(e.duration_s);
+    row.insertCell().append(outcomeBadge(e));
+    row.insertCell().textContent = String(e.markers.filter((m) => m.source === 'tutor').length);
+    row.insertCell().append(fileCell(e));
+  }
+  if (!page.items.length) {
+    const cell = body.insertRow().insertCell();
+    cell.colSpan = 8;
+    cell.className = 'muted';
+    cell.textContent = offset ? 'No older episodes.' : 'No episodes match.';
+  }
+  const last = Math.min(offset + page.items.length, page.total);
+  $('episodes-total').textContent = page.total
+    ? `${offset + 1}–${last} of ${page.total}` : '0 episodes';
+  $('btn-prev').disabled = offset === 0;
+  $('btn-next').disabled = offset + PAGE >= page.total;
+  $('episodes-error').textContent = '';
+}
+
+function show() {
+  refresh().catch((err) => { $('episodes-error').textContent = errorText(err); });
+}
+
+async function main() {
+  const user = await requireUser();
+  renderNav(user);
+  if (!hasRole(user, 'labeler', 'supervisor')) $('episodes-title').textContent = 'My episodes';
+  try {
+    for (const task of await api('/api/tasks')) {
+      const option = document.createElement('option');
+      option.value = task.name;
+      option.textContent = task.title || task.name;
+      $('filters').elements.task.append(option);
+    }
+  } catch (err) {
+    $('episodes-error').textContent = errorText(err);
+  }
+  $('filters').addEventListener('submit', (event) => {
+    event.preventDefault();
+    offset = 0;
+    show();
+  });
+  $('btn-prev').addEventListener('click', () => { offset = Math.max(0, offset - PAGE); show(); });
+  $('btn-next').addEventListener('click', () => { offset += PAGE; show(); });
+  show();
+}
+
+main().catch((err) => { $('episodes-error').textContent = errorText(err); });
