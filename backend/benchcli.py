@@ -140,3 +140,24 @@ def bench_viewer(
         clients, viewers=viewers, robots=robots, seconds=seconds, client_processes=client_processes
     )
     typer.echo(json.dumps(result))
+
+
+@bench_app.command("replay")
+def bench_replay(
+    viewers: Annotated[int, typer.Option(help="labelers opening the replay at once", min=1)] = 50,
+    opens: Annotated[int, typer.Option(help="replays each labeler opens in a row", min=1)] = 4,
+    seconds: Annotated[
+        float, typer.Option(help="length of the recorded episode [s]", min=1)
+    ] = 60.0,
+    browser: Annotated[
+        bool, typer.Option("--browser", help="also time the replay page in Chromium")
+    ] = False,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Opening a recorded episode's replay: build cold and warm, one labeler, many at once."""
+    from backend.replay.bench import run_replay_benchmark
+
+    result = run_replay_benchmark(viewers, opens=opens, duration_s=seconds, browser=browser)
+    typer.echo(json.dumps(result))

@@ -106,4 +106,5 @@ def import_all_models() -> None:
     import backend.episodes.models
     import backend.fleet.models
     import backend.jobs.models
+    import backend.labeling.models
     import backend.queue.models  # noqa: F401

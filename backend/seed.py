@@ -1,31 +1,15 @@
-"""First-run data: the built-in task catalog and a first admin account."""
+"""First-run data: the built-in task catalog, its rubrics and a first admin account."""
 
 from __future__ import annotations
 
 import secrets
 
-from sqlalchemy import select
+from sqlalchemy import inspect, select
 from sqlalchemy.orm import Session
 
 from backend.auth import service as auth_service
 from backend.auth.models import Role, User
 from backend.fleet.models import Task
-
-
-def default_rubric(subtasks: list[str]) -> list[dict[str, object]]:
-    """One weighted yes/no question per subtask plus one on overall execution quality."""
-    questions: list[dict[str, object]] = [
-        {"question": f"Was '{name.replace('_', ' ')}' completed?", "weight": 1.0, "subtask": i}
-        for i, name in enumerate(subtasks)
-    ]
-    questions.append(
-        {
-            "question": "Was the task done without drops or collisions?",
-            "weight": 0.5,
-            "subtask": None,
-        }
-    )
-    return questions
 
 
 def seed_tasks(db: Session) -> list[str]:
@@ -43,11 +27,25 @@ def seed_tasks(db: Session) -> list[str]:
         row.subtasks = list(spec.subtasks)
         row.nominal_duration_s = float(spec.nominal_duration_s)
         row.arms = len(spec.arms)
-        if not row.rubric:
-            row.rubric = default_rubric(list(spec.subtasks))
         names.append(spec.name)
     db.flush()
+    seed_rubrics(db)
     return names
+
+
+def seed_rubrics(db: Session) -> None:
+    """Version 1 of each task's rubric (``backend.labeling.rubric_catalog``) where it has
+    none; seeding again adds no version. A database not yet migrated to 0006 (the migration
+    tests seed older revisions) has no rubric table and gets none."""
+    from backend.labeling import service as labeling
+    from backend.labeling.models import Rubric
+    from backend.labeling.rubric_catalog import seed_questions
+
+    if not inspect(db.connection()).has_table(Rubric.__tablename__):
+        return
+    for row in db.scalars(select(Task)):
+        labeling.seed_rubric(db, row, seed_questions(row.name, list(row.subtasks)))
+    db.flush()
 
 
 def ensure_first_admin(db: Session, username: str = "admin") -> str | None:

@@ -50,6 +50,12 @@ def episodes() -> FileResponse:
     return _page("episodes.html")
 
 
+@router.get("/episodes/{episode_id}/replay")
+def episode_replay(episode_id: str) -> FileResponse:
+    """One episode's replay: the robot and objects in 3D, the timeline, the camera."""
+    return _page("replay.html")
+
+
 @router.get("/docs")
 def swagger_ui() -> FileResponse:
     """The API reference in Swagger UI (try requests from the page)."""

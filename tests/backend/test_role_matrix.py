@@ -44,6 +44,7 @@ TUTORS = frozenset({T, A})
 SUPERVISORS = frozenset({S, A})
 STAFF = frozenset({L, S, A})
 VIEWERS = frozenset({T, S, A})  # a tutor only their own robot (the one in ROBOT below)
+LABELERS = frozenset({L, A})
 
 # Anyone, signed in or not: load balancers, signing in, the static pages (they hold no data;
 # their scripts call the API) and the API's description.
@@ -57,6 +58,7 @@ PUBLIC = {
     ("GET", "/robots"),
     ("GET", "/robots/{robot_id}"),
     ("GET", "/episodes"),
+    ("GET", "/episodes/{episode_id}/replay"),
     ("GET", "/docs"),
     ("GET", "/redoc"),
     ("GET", "/favicon.ico"),
@@ -97,6 +99,34 @@ ROLES: dict[tuple[str, str], frozenset[Role]] = {
     ("GET", "/api/episodes/{episode_id}/file"): SIGNED_IN,
     ("DELETE", "/api/episodes/{episode_id}"): ADMINS,
     ("POST", "/api/episodes/{episode_id}/trim"): ADMINS,
+    # Replays: the episode's own tutor and staff (the rule of the episode detail); the
+    # workcell model is the same for everyone.
+    ("GET", "/api/replay/model"): SIGNED_IN,
+    ("GET", "/api/episodes/{episode_id}/replay"): SIGNED_IN,
+    ("GET", "/api/episodes/{episode_id}/replay/camera/{name}"): SIGNED_IN,
+    # Labeling. Rubrics describe the work to everyone (the task catalog carries them);
+    # admins write new versions and set targets. Labelers label and use the queue; staff
+    # read labels (a labeler others' only once they labeled the item) and QC stats (a
+    # labeler only their own row); gold labels are for supervisors to read, admins to set.
+    ("GET", "/api/tasks/{task}/rubric"): SIGNED_IN,
+    ("POST", "/api/tasks/{task}/rubric"): ADMINS,
+    ("GET", "/api/rubrics"): SIGNED_IN,
+    ("GET", "/api/rubrics/{rubric_id}"): SIGNED_IN,
+    ("GET", "/api/tasks/{task}/label-targets"): STAFF,
+    ("PUT", "/api/tasks/{task}/label-targets"): ADMINS,
+    ("POST", "/api/episodes/{episode_id}/labels/mcq"): LABELERS,
+    ("POST", "/api/episodes/{episode_id}/labels/quality"): LABELERS,
+    ("POST", "/api/episodes/{episode_id}/labels/thumbs"): LABELERS,
+    ("POST", "/api/episodes/{episode_id}/labels/markers"): LABELERS,
+    ("POST", "/api/comparisons"): LABELERS,
+    ("GET", "/api/episodes/{episode_id}/labels"): STAFF,
+    ("GET", "/api/labels"): STAFF,
+    ("GET", "/api/label/queue"): LABELERS,
+    ("GET", "/api/label/next"): LABELERS,
+    ("POST", "/api/episodes/{episode_id}/gold"): ADMINS,
+    ("GET", "/api/episodes/{episode_id}/gold"): SUPERVISORS,
+    ("DELETE", "/api/episodes/{episode_id}/gold/{kind}"): ADMINS,
+    ("GET", "/api/labelers/stats"): STAFF,
     # Jobs spend worker capacity and make the training data: staff read, admins run.
     ("POST", "/api/jobs"): ADMINS,
     ("GET", "/api/jobs"): STAFF,

@@ -14,6 +14,8 @@ import pytest
 from playwright.sync_api import Browser, BrowserContext, ConsoleMessage, Page, Response, expect
 from sqlalchemy.orm import Session
 
+from backend.config import Settings
+from tests.backend.replay.episodes import recorded_episode
 from tests.factories import PASSWORD, make_user
 from tests.services import ApiServer
 
@@ -84,6 +86,7 @@ def _sign_in(context: BrowserContext, api: ApiServer, username: str) -> Page:
 def test_every_page_works_under_its_policy(
     api: ApiServer,
     db: Session,
+    settings: Settings,
     fleet: subprocess.Popen[bytes],
     viewer: str,
     browser: Browser,
@@ -124,10 +127,15 @@ def test_every_page_works_under_its_policy(
     supervisor.close()
     context.clear_cookies()
 
-    # A labeler: the episode list.
+    # A labeler: the episode list, then an episode's replay (3D, timeline, camera) from it.
     labeler = _sign_in(context, api, "lou")
     labeler.wait_for_url("**/episodes")
     expect(labeler.locator("#episodes tbody")).to_contain_text("No episodes match.")
+    episode_id = recorded_episode(db, settings.storage_dir, None, duration_s=1.0).file.episode_id
+    labeler.reload()
+    labeler.click(f"tr[data-episode='{episode_id}'] a.replay-link")
+    labeler.wait_for_function("() => window.dfactoryReplay?.player.timing.firstFrameMs > 0")
+    expect(labeler.locator("#camera")).to_have_attribute("data-camera-frame", "0")
     seen += policies.violations(labeler)
     labeler.close()
     context.clear_cookies()
@@ -146,6 +154,6 @@ def test_every_page_works_under_its_policy(
 
     assert seen == [], "Chromium refused parts of the pages:\n" + "\n".join(seen)
     expected = {"/", "/tutor", "/teleop", "/viewer/s00-r000/", "/robots", "/robots/s00-r000"}
-    expected |= {"/episodes", "/docs", "/redoc"}
+    expected |= {"/episodes", f"/episodes/{episode_id}/replay", "/docs", "/redoc"}
     missing = {path for path in expected if not policies.policies.get(path)}
     assert missing == set(), "pages served without a Content-Security-Policy"

@@ -3,6 +3,7 @@
 
 import { api, errorText, formatDuration, hasRole, renderNav, requireUser } from './api.js';
 import { outcomeBadge } from './outcome.js';
+import { replayLink } from './replay/link.js';
 
 const $ = (id) => document.getElementById(id);
 const PAGE = 50;
@@ -39,10 +40,11 @@ async function refresh() {
     row.insertCell().append(outcomeBadge(e));
     row.insertCell().textContent = String(e.markers.filter((m) => m.source === 'tutor').length);
     row.insertCell().append(fileCell(e));
+    row.insertCell().append(replayLink(e));
   }
   if (!page.items.length) {
     const cell = body.insertRow().insertCell();
-    cell.colSpan = 8;
+    cell.colSpan = 9;
     cell.className = 'muted';
     cell.textContent = offset ? 'No older episodes.' : 'No episodes match.';
   }

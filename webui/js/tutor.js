@@ -4,6 +4,7 @@ import {
   api, destinations, errorText, formatDuration, hasRole, renderNav, requireUser,
 } from './api.js';
 import { outcomeBadge } from './outcome.js';
+import { replayLink } from './replay/link.js';
 import { TutorSocket } from './socket.js';
 
 const $ = (id) => document.getElementById(id);
@@ -52,10 +53,11 @@ async function refreshEpisodes(user) {
     row.insertCell().textContent = formatDuration(e.duration_s);
     row.insertCell().append(outcomeBadge(e));
     row.insertCell().textContent = String(e.markers.filter((m) => m.source === 'tutor').length);
+    row.insertCell().append(replayLink(e));
   }
   if (!page.items.length) {
     const cell = body.insertRow().insertCell();
-    cell.colSpan = 6;
+    cell.colSpan = 7;
     cell.className = 'muted';
     cell.textContent = 'No episodes yet.';
   }

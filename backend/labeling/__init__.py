@@ -1,0 +1,1 @@
+"""Labeling: rubrics, the five label kinds, the labeling queue and quality control."""

@@ -1,0 +1,1 @@
+"""Episode replay in the browser: the workcell model and compact recorded payloads."""
