@@ -96,6 +96,47 @@ def bench_teleop(
     typer.echo(json.dumps(result))
 
 
+@bench_app.command("label")
+def bench_label(
+    labelers: Annotated[int, typer.Option(help="bot labelers labeling at once", min=1)] = 50,
+    seconds: Annotated[float, typer.Option(help="wall seconds the bots label", min=1)] = 60.0,
+    episodes: Annotated[
+        int, typer.Option(help="demonstrations recorded for them (private stack)", min=2)
+    ] = 40,
+    tasks: Annotated[
+        str, typer.Option(help="comma-separated tasks of those demonstrations")
+    ] = "pick_place,handover,pack_items",
+    speedup: Annotated[
+        float, typer.Option(help="bots watch this many times faster than a person (0: no wait)")
+    ] = 10.0,
+    seed: Annotated[int, typer.Option(help="seed of the demonstrations and the bots")] = 0,
+    url: Annotated[
+        str | None, typer.Option(help="use this running stack instead of a private one")
+    ] = None,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Bot labelers labeling through the public API: throughput, latency, CPU, losses."""
+    from backend.bots.label_bench import run_label_benchmark
+    from sim_fleet.tasks import UnknownTaskError, get_task
+
+    chosen = [t.strip() for t in tasks.split(",") if t.strip()]
+    try:
+        for task in chosen:
+            get_task(task)
+    except UnknownTaskError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    if not chosen:
+        typer.echo("error: --tasks is empty; expected e.g. pick_place,handover", err=True)
+        raise typer.Exit(2)
+    result = run_label_benchmark(
+        labelers, seconds, episodes=episodes, tasks=chosen, speedup=speedup, seed=seed, url=url
+    )
+    typer.echo(json.dumps(result))
+
+
 @bench_app.command("queue")
 def bench_queue(
     robots: Annotated[int, typer.Option(help="robots; twice as many tutors queue", min=1)] = 20,

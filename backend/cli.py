@@ -247,6 +247,53 @@ def bot(
     raise typer.Exit(0 if summary["errors"] == 0 else 1)
 
 
+@app.command("bot-labeler")
+def bot_labeler(
+    count: Annotated[int, typer.Option(help="bot labelers to run", min=1)] = 1,
+    seconds: Annotated[
+        float | None, typer.Option(help="stop after this many wall seconds (default: when done)")
+    ] = None,
+    url: Annotated[
+        str | None, typer.Option(help="the API (default http://DFACTORY_HOST:DFACTORY_PORT)")
+    ] = None,
+    kinds: Annotated[
+        str, typer.Option(help="comma-separated label kinds: mcq,quality,thumbs,markers,comparison")
+    ] = "mcq,quality,thumbs,markers,comparison",
+    seed: Annotated[int, typer.Option(help="seed of the bots' noise models")] = 0,
+    speedup: Annotated[
+        float, typer.Option(help="watch this many times faster than a person (0: no waiting)")
+    ] = 1.0,
+) -> None:
+    """Run bot labelers (bot-labeler-000, …) that label through the public API with tokens."""
+    from backend.bots.labeler import KINDS
+    from backend.bots.labeler_runner import run_bot_labelers
+
+    try:
+        settings = load_settings()
+        check_database(settings)
+    except PreflightError as exc:
+        _fail(exc)
+    chosen = [k.strip() for k in kinds.split(",") if k.strip()]
+    if not chosen or set(chosen) - set(KINDS):
+        typer.echo(f"error: --kinds {kinds!r}; expected some of {','.join(KINDS)}", err=True)
+        raise typer.Exit(2)
+    from sim_fleet.collector import freeze_long_lived
+
+    freeze_long_lived()  # the bots run in this process
+    summary = run_bot_labelers(
+        settings.database_url,
+        settings.secret_key,
+        url or f"http://{settings.host}:{settings.port}",
+        count=count,
+        kinds=chosen,
+        duration_s=seconds,
+        seed=seed,
+        speedup=speedup,
+    )
+    typer.echo(json.dumps(summary))
+    raise typer.Exit(0 if summary["errors"] == 0 and summary["labels_lost"] == 0 else 1)
+
+
 @app.command()
 def migrate(
     revision: Annotated[str, typer.Argument(help="target revision")] = "head",

@@ -1,9 +1,10 @@
-"""Bot tutor accounts, created directly in the configured database (a local admin action).
+"""Bot accounts, created directly in the configured database (a local admin action).
 
-Bots are ordinary users named ``bot-000``, ``bot-001``, … with the tutor role. Their password
-is derived from the deployment's secret key, so the ``dfactory bot`` command can log them in
-over HTTP on every run without storing a password anywhere. Alternatively a run mints one
-API token per bot and revokes them all when it ends.
+Bot tutors are ordinary users named ``bot-000``, ``bot-001``, … with the tutor role; bot
+labelers ``bot-labeler-000``, … with the labeler role. Their password is derived from the
+deployment's secret key, so the ``dfactory bot`` command can log them in over HTTP on every
+run without storing a password anywhere. Alternatively a run mints one API token per bot
+and revokes them all when it ends.
 """
 
 from __future__ import annotations
@@ -24,14 +25,18 @@ from backend.kit.errors import Conflict
 
 BOT_ROLE = Role.tutor.value
 TOKEN_NAME = "bot tutor run"
+LABELER_ROLE = Role.labeler.value
+LABELER_PREFIX = "bot-labeler"
+LABELER_TOKEN_NAME = "bot labeler run"
+_TITLES = {BOT_ROLE: "Bot tutor", LABELER_ROLE: "Bot labeler"}
 # Password hashing (argon2) takes ~0.3 s per user; beyond this many new users the work is
 # spread over one process per core.
 PARALLEL_CREATE_ABOVE = 8
 
 
-def bot_username(index: int) -> str:
-    """The account name of bot number `index`, e.g. ``bot-007``."""
-    return f"bot-{index:03d}"
+def bot_username(index: int, prefix: str = "bot") -> str:
+    """The account name of bot number `index`, e.g. ``bot-007`` (``bot-labeler-007``)."""
+    return f"{prefix}-{index:03d}"
 
 
 def bot_password(secret_key: str, username: str) -> str:
@@ -40,7 +45,9 @@ def bot_password(secret_key: str, username: str) -> str:
     return digest.hexdigest()[:32]
 
 
-def _create_users(database_url: str, secret_key: str, usernames: list[str]) -> None:
+def _create_users(
+    database_url: str, secret_key: str, usernames: list[str], role: str = BOT_ROLE
+) -> None:
     """Create each account unless it exists; safe against another process doing the same.
 
     Two ``dfactory bot`` runs started together both find ``bot-000`` missing and both
@@ -59,8 +66,8 @@ def _create_users(database_url: str, secret_key: str, usernames: list[str]) -> N
                         db,
                         username=username,
                         password=bot_password(secret_key, username),
-                        roles=[BOT_ROLE],
-                        display_name=f"Bot tutor {username.removeprefix('bot-')}",
+                        roles=[role],
+                        display_name=f"{_TITLES.get(role, 'Bot')} {username.rsplit('-', 1)[-1]}",
                     )
             except (Conflict, IntegrityError):
                 with factory() as db:
@@ -70,12 +77,20 @@ def _create_users(database_url: str, secret_key: str, usernames: list[str]) -> N
         engine.dispose()
 
 
-def ensure_bot_users(database_url: str, secret_key: str, count: int) -> list[str]:
-    """Create the missing accounts among ``bot-000`` … and return all `count` names.
+def ensure_bot_users(
+    database_url: str,
+    secret_key: str,
+    count: int,
+    *,
+    role: str = BOT_ROLE,
+    prefix: str = "bot",
+) -> list[str]:
+    """Create the missing accounts among ``{prefix}-000`` … with `role` and return all
+    `count` names.
 
     Existing bot accounts are kept as they are (an admin may have deactivated one).
     """
-    wanted = [bot_username(i) for i in range(count)]
+    wanted = [bot_username(i, prefix) for i in range(count)]
     engine = make_engine(database_url)
     try:
         with make_session_factory(engine)() as db:
@@ -84,12 +99,15 @@ def ensure_bot_users(database_url: str, secret_key: str, count: int) -> list[str
         engine.dispose()
     missing = [name for name in wanted if name not in existing]
     if len(missing) <= PARALLEL_CREATE_ABOVE:
-        _create_users(database_url, secret_key, missing)
+        _create_users(database_url, secret_key, missing, role)
         return wanted
     workers = max(1, min(os.cpu_count() or 1, 8))
     chunks = [missing[k::workers] for k in range(workers)]
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        for future in [pool.submit(_create_users, database_url, secret_key, c) for c in chunks]:
+        futures = [
+            pool.submit(_create_users, database_url, secret_key, chunk, role) for chunk in chunks
+        ]
+        for future in futures:
             future.result()
     return wanted
 
@@ -99,7 +117,9 @@ def password_credentials(secret_key: str, usernames: list[str]) -> list[Credenti
     return [Credentials(name, password=bot_password(secret_key, name)) for name in usernames]
 
 
-def mint_tokens(database_url: str, usernames: list[str]) -> list[Credentials]:
+def mint_tokens(
+    database_url: str, usernames: list[str], token_name: str = TOKEN_NAME
+) -> list[Credentials]:
     """One fresh API token per bot (revoke them with `revoke_tokens` when the run ends)."""
     engine = make_engine(database_url)
     try:
@@ -108,14 +128,14 @@ def mint_tokens(database_url: str, usernames: list[str]) -> list[Credentials]:
             rows = db.scalars(select(User).where(User.username.in_(usernames)))
             users = {user.username: user for user in rows}
             for name in usernames:
-                raw, _ = auth_service.create_api_token(db, users[name], TOKEN_NAME)
+                raw, _ = auth_service.create_api_token(db, users[name], token_name)
                 credentials.append(Credentials(name, token=raw))
         return credentials
     finally:
         engine.dispose()
 
 
-def revoke_tokens(database_url: str, usernames: list[str]) -> int:
+def revoke_tokens(database_url: str, usernames: list[str], token_name: str = TOKEN_NAME) -> int:
     """Revoke every open bot-run token of these bots; returns how many were revoked."""
     engine = make_engine(database_url)
     try:
@@ -126,7 +146,7 @@ def revoke_tokens(database_url: str, usernames: list[str]) -> int:
                 .join(User, User.id == ApiToken.user_id)
                 .where(
                     User.username.in_(usernames),
-                    ApiToken.name == TOKEN_NAME,
+                    ApiToken.name == token_name,
                     ApiToken.revoked_at.is_(None),
                 )
             ).all()

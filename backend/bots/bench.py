@@ -51,7 +51,8 @@ def machine_busy_s() -> float:
 class PrivateStack:
     """Redis, the API and the fleet shards, started for one benchmark run.
 
-    The robots are split evenly over the shards (the first ones get one more).
+    The robots are split evenly over the shards (the first ones get one more); with no
+    robots there is no fleet, only Redis and the API.
     """
 
     root: Path
@@ -89,7 +90,8 @@ class PrivateStack:
         }
         cli = [sys.executable, "-m", "backend.cli"]
         children = [("api", ["api", "--port", str(api_port)])]
-        for shard, robots in enumerate(split_robots(self.robots, self.shards)):
+        per_shard = split_robots(self.robots, self.shards) if self.robots else []
+        for shard, robots in enumerate(per_shard):
             args = ["fleet", "--robots", str(robots), "--shard", str(shard)]
             if self.control_hz is not None:
                 args += ["--control-hz", str(self.control_hz)]
@@ -103,7 +105,7 @@ class PrivateStack:
         self.url = f"http://127.0.0.1:{api_port}"
 
     def wait_until_ready(self, timeout_s: float = HEALTH_TIMEOUT_S) -> None:
-        """Return once the API answers and every robot is online.
+        """Return once the API answers and every robot (if there are any) is online.
 
         Raises:
             RuntimeError: a process died or the stack was not ready in time (with its log).
@@ -115,6 +117,8 @@ class PrivateStack:
                     raise RuntimeError(f"{name} exited with {proc.returncode}: {self.log(name)}")
             with contextlib.suppress(httpx.HTTPError, ValueError, KeyError, TypeError):
                 fleet = httpx.get(f"{self.url}/api/health", timeout=5.0).json()["components"]
+                if self.robots == 0:
+                    return
                 online = fleet["fleet"]["detail"]["robots_online"]
                 if fleet["fleet"]["status"] == "ok" and online >= self.robots:
                     return

@@ -13,6 +13,7 @@ are chosen by ``backend.labeling.pairing.next_pair`` among the least-compared ep
 
 from __future__ import annotations
 
+import datetime as dt
 import random
 from collections import Counter
 from typing import Any
@@ -90,7 +91,10 @@ def _my_pairs(db: Session, task_id: int | None, labeler_id: int) -> list[tuple[s
     return [(a, b) for a, b in db.execute(query)]
 
 
-def _done_by_me(db: Session, kind: LabelKind, labeler_id: int) -> dict[int, int]:
+def _done_by_me(
+    db: Session, kind: LabelKind, labeler_id: int, since: dt.datetime | None = None
+) -> dict[int, int]:
+    """Current labels of ``kind`` by ``labeler_id`` per task id (given at or after ``since``)."""
     if kind is LabelKind.comparison:
         query = (
             select(ComparisonLabel.task_id, func.count())
@@ -99,6 +103,8 @@ def _done_by_me(db: Session, kind: LabelKind, labeler_id: int) -> dict[int, int]
             )
             .group_by(ComparisonLabel.task_id)
         )
+        if since is not None:
+            query = query.where(ComparisonLabel.created_at >= since)
     else:
         model = EPISODE_LABEL_MODELS[kind]
         query = (
@@ -108,6 +114,8 @@ def _done_by_me(db: Session, kind: LabelKind, labeler_id: int) -> dict[int, int]
             .where(model.labeler_id == labeler_id, model.superseded_at.is_(None))
             .group_by(Episode.task_id)
         )
+        if since is not None:
+            query = query.where(model.created_at >= since)
     return {task_id: n for task_id, n in db.execute(query)}
 
 
@@ -135,9 +143,9 @@ def _pairs_exhausted(
     return sum(1 for e, k in judged.items() if seen[e] < target and k >= partners - 1)
 
 
-def queue(db: Session, labeler_id: int) -> s.QueuePublic:
-    """Per task (by name) and kind: target, labelable episodes, backlog, and how many of
-    those the caller may be given."""
+def queue(db: Session, labeler_id: int, since: dt.datetime | None = None) -> s.QueuePublic:
+    """Per task (by name) and kind: target, labelable episodes, backlog, how many of those
+    the caller may be given, and the caller's labels (in all, and since ``since``)."""
     tasks = {i: name for i, name in db.execute(select(Task.id, Task.name).order_by(Task.name))}
     if not tasks:
         return s.QueuePublic(items=[])
@@ -170,6 +178,7 @@ def queue(db: Session, labeler_id: int) -> s.QueuePublic:
         ).all()
         found = {row[0]: tuple(int(v or 0) for v in row[1:]) for row in rows}
         done = _done_by_me(db, kind, labeler_id)
+        recent = _done_by_me(db, kind, labeler_id, since) if since is not None else None
         for task_id in tasks:
             total, backlog, available, partners = found.get(task_id, (0, 0, 0, 0))
             if kind is LabelKind.comparison and available:
@@ -186,6 +195,7 @@ def queue(db: Session, labeler_id: int) -> s.QueuePublic:
                     backlog=backlog,
                     available=available,
                     done_by_me=done.get(task_id, 0),
+                    done_by_me_since=None if recent is None else recent.get(task_id, 0),
                 )
             )
     return s.QueuePublic(items=[entry for task_id in tasks for entry in entries[task_id]])

@@ -331,15 +331,25 @@ def _filtered(query: Select[Any], model: type[AnyLabel], f: LabelFilter) -> Sele
 
 
 def list_labels(
-    db: Session, kind: LabelKind, f: LabelFilter, *, limit: int, offset: int
+    db: Session,
+    kind: LabelKind,
+    f: LabelFilter,
+    *,
+    limit: int,
+    offset: int,
+    newest_first: bool = False,
 ) -> tuple[list[s.AnyLabelPublic], int]:
-    """Labels of one kind, oldest first, filtered; for QC and export."""
+    """Labels of one kind, oldest (or newest) first, filtered; for QC, export and a
+    labeler's recent work."""
     model: type[AnyLabel] = (
         ComparisonLabel if kind is LabelKind.comparison else EPISODE_LABEL_MODELS[kind]
     )
     query = _filtered(select(model), model, f)
     total = db.scalar(select(func.count()).select_from(query.subquery())) or 0
-    rows = list(db.scalars(query.order_by(model.created_at, model.id).limit(limit).offset(offset)))
+    order = (
+        (model.created_at.desc(), model.id.desc()) if newest_first else (model.created_at, model.id)
+    )
+    rows = list(db.scalars(query.order_by(*order).limit(limit).offset(offset)))
     items: list[s.AnyLabelPublic]
     if kind is LabelKind.comparison:
         names = {i: name for i, name in db.execute(select(Task.id, Task.name))}

@@ -18,7 +18,7 @@ from backend.dependencies import RedisDep, SessionDep, on_commit
 from backend.episodes import service as episodes
 from backend.kit.errors import Forbidden
 from backend.kit.pagination import PageParams, page_params
-from backend.kit.schemas import DbId
+from backend.kit.schemas import DbId, IsoDatetime
 from backend.labeling import assignment, labels, offers, service, stats
 from backend.labeling import schemas as s
 from backend.labeling.models import LabelKind
@@ -222,8 +222,12 @@ def list_labels(
     labeler_id: DbId | None = None,
     episode_id: Annotated[str | None, Query(max_length=36)] = None,
     history: Annotated[bool, Query(description=f"{HISTORY_HELP} (labelers: their own)")] = False,
+    order: Annotated[
+        Literal["oldest", "newest"], Query(description="oldest first (the default) or newest")
+    ] = "oldest",
 ) -> s.LabelsPublic:
-    """Labels of one kind, oldest first (QC, export). Labelers list only their own."""
+    """Labels of one kind, oldest first (QC, export) or newest first (``order=newest``: a
+    labeler's recent work). Labelers list only their own."""
     if not _reads_all(principal):
         if labeler_id not in (None, principal.user.id):
             raise Forbidden(
@@ -233,7 +237,9 @@ def list_labels(
         labeler_id = principal.user.id
     task_id = service.task_named(db, task).id if task else None
     f = labels.LabelFilter(task_id, labeler_id, episode_id, history)
-    items, total = labels.list_labels(db, LabelKind(kind), f, limit=page.limit, offset=page.offset)
+    items, total = labels.list_labels(
+        db, LabelKind(kind), f, limit=page.limit, offset=page.offset, newest_first=order == "newest"
+    )
     return s.LabelsPublic(items=items, total=total)
 
 
@@ -241,10 +247,17 @@ def list_labels(
 
 
 @router.get("/label/queue", response_model=s.QueuePublic)
-def label_queue(principal: LabelerOnly, db: SessionDep) -> s.QueuePublic:
+def label_queue(
+    principal: LabelerOnly,
+    db: SessionDep,
+    since: Annotated[
+        IsoDatetime | None,
+        Query(description="ISO 8601; also count your labels given since then (e.g. today)"),
+    ] = None,
+) -> s.QueuePublic:
     """Per task and kind: the target, how many episodes are below it, how many of those
-    you may be given, and how many you labeled."""
-    return assignment.queue(db, principal.user.id)
+    you may be given, and how many you labeled (in all, and since ``since``)."""
+    return assignment.queue(db, principal.user.id, since)
 
 
 @router.get(

@@ -360,6 +360,9 @@ class QueueEntry(BaseModel):
     backlog: int = Field(description="episodes below target")
     available: int = Field(description="of those, the ones the caller may be given next")
     done_by_me: int = Field(description="the caller's current labels of this kind and task")
+    done_by_me_since: int | None = Field(
+        default=None, description="of those, the ones given at or after ``since`` (null: no since)"
+    )
 
 
 class QueuePublic(BaseModel):

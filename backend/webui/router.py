@@ -56,6 +56,24 @@ def episode_replay(episode_id: str) -> FileResponse:
     return _page("replay.html")
 
 
+@router.get("/label")
+def label_home() -> FileResponse:
+    """The labeler's home: the queue and my progress per task and kind, my recent labels."""
+    return _page("label.html")
+
+
+@router.get("/label/episode/{episode_id}")
+def label_episode(episode_id: str) -> FileResponse:
+    """Label one episode: its replay with the rubric, thumbs, quality and subtask markers."""
+    return _page("label-episode.html")
+
+
+@router.get("/label/compare")
+def label_compare() -> FileResponse:
+    """Compare two episodes of a task side by side, blind, and pick the better one."""
+    return _page("label-compare.html")
+
+
 @router.get("/docs")
 def swagger_ui() -> FileResponse:
     """The API reference in Swagger UI (try requests from the page)."""

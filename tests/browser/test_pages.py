@@ -90,18 +90,21 @@ def test_each_role_lands_where_it_can_work_and_the_landing_page_links_it_all(
     make_user(db, username="nora")  # no role yet
 
     labeler = log_in(browser, api, "lou")
-    labeler.wait_for_url("**/episodes")
+    labeler.wait_for_url("**/label")
+    expect(labeler.locator("#queue-card h2")).to_have_text("What to label")
+    labeler.goto(f"{api.url}/episodes")
     expect(labeler.locator("#episodes-title")).to_have_text("Episodes")
     expect(labeler.locator("#episodes tbody")).to_contain_text("No episodes match.")
-    assert _links(labeler) == ["/episodes"]
-    assert [a.get_attribute("href") for a in labeler.locator("#nav a").all()] == ["/episodes"]
+    assert _links(labeler) == ["/label", "/episodes"]
+    nav = [a.get_attribute("href") for a in labeler.locator("#nav a").all()]
+    assert nav == ["/label", "/episodes"]
 
     supervisor = log_in(browser, api, "sue")
     supervisor.wait_for_url("**/robots")
     assert _links(supervisor) == ["/robots", "/episodes"]
 
     admin = log_in(browser, api, "ann")
-    assert _links(admin) == ["/tutor", "/teleop", "/robots", "/episodes", "/docs"]
+    assert _links(admin) == ["/tutor", "/teleop", "/robots", "/label", "/episodes", "/docs"]
 
     nobody = log_in(browser, api, "nora")
     assert _links(nobody) == []
@@ -167,6 +170,7 @@ def test_my_episodes_lists_only_mine_and_an_undetected_success_reads_as_disputed
 
     # Labelers see everyone's episodes on the Episodes page, with the same reading.
     labeler = log_in(browser, api, "lou")
-    labeler.wait_for_url("**/episodes")
+    labeler.wait_for_url("**/label")
+    labeler.goto(f"{api.url}/episodes")
     expect(labeler.locator("#episodes tbody tr[data-episode]")).to_have_count(3)
     expect(labeler.locator(f"tr[data-episode='{disputed}'] .badge")).to_have_class("badge disputed")

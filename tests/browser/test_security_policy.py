@@ -127,9 +127,12 @@ def test_every_page_works_under_its_policy(
     supervisor.close()
     context.clear_cookies()
 
-    # A labeler: the episode list, then an episode's replay (3D, timeline, camera) from it.
+    # A labeler: the labeling home, the episode list, then an episode's replay (3D,
+    # timeline, camera) from it.
     labeler = _sign_in(context, api, "lou")
-    labeler.wait_for_url("**/episodes")
+    labeler.wait_for_url("**/label")
+    expect(labeler.locator("#queue[data-ready]")).to_be_attached()
+    labeler.goto(f"{api.url}/episodes")
     expect(labeler.locator("#episodes tbody")).to_contain_text("No episodes match.")
     episode_id = recorded_episode(db, settings.storage_dir, None, duration_s=1.0).file.episode_id
     labeler.reload()
@@ -154,6 +157,6 @@ def test_every_page_works_under_its_policy(
 
     assert seen == [], "Chromium refused parts of the pages:\n" + "\n".join(seen)
     expected = {"/", "/tutor", "/teleop", "/viewer/s00-r000/", "/robots", "/robots/s00-r000"}
-    expected |= {"/episodes", f"/episodes/{episode_id}/replay", "/docs", "/redoc"}
+    expected |= {"/label", "/episodes", f"/episodes/{episode_id}/replay", "/docs", "/redoc"}
     missing = {path for path in expected if not policies.policies.get(path)}
     assert missing == set(), "pages served without a Content-Security-Policy"

@@ -64,6 +64,9 @@ export function destinations(user) {
   if (hasRole(user, 'supervisor')) {
     out.push(['/robots', 'Robots', 'Robots: the fleet, watch any robot in 3D']);
   }
+  if (hasRole(user, 'labeler')) {
+    out.push(['/label', 'Label', 'Label: what to label next, your progress and your recent labels']);
+  }
   if (hasRole(user, 'labeler', 'supervisor')) {
     out.push(['/episodes', 'Episodes', 'Episodes: every recorded episode, its outcome and file']);
   }

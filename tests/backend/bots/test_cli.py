@@ -49,3 +49,14 @@ def test_bot_command_refuses_an_unknown_task_and_lists_the_valid_ones(
     )  # fmt: skip
     assert result.returncode == 2
     assert "unknown task 'juggle'" in result.stderr and "pick_place" in result.stderr
+
+
+def test_bot_labeler_command_refuses_an_unknown_kind_and_lists_the_valid_ones(
+    settings: Settings, tmp_path: Path
+) -> None:
+    result = subprocess.run(
+        [*DFACTORY, "bot-labeler", "--kinds", "mcq,stars"], env=_env(settings), cwd=tmp_path,
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert result.returncode == 2
+    assert "'mcq,stars'" in result.stderr and "comparison" in result.stderr

@@ -3,6 +3,7 @@ labelers asking at once are spread over episodes; comparisons stay within one ta
 
 from __future__ import annotations
 
+import datetime as dt
 import itertools
 
 import httpx
@@ -59,6 +60,7 @@ def test_oldest_first_below_target_never_own_never_twice(
         "backlog": 4,
         "available": 3,
         "done_by_me": 0,
+        "done_by_me_since": None,
     }
 
     given = []
@@ -81,6 +83,7 @@ def test_oldest_first_below_target_never_own_never_twice(
         "backlog": 1,
         "available": 0,
         "done_by_me": 3,
+        "done_by_me_since": None,
     }
     # The other labeler finds only the labeler's own episode left below target.
     assert _next(http, them, "quality").json()["episode_id"] == own
@@ -89,6 +92,35 @@ def test_oldest_first_below_target_never_own_never_twice(
     assert _entry(http, them, "pick_place", "mcq")["available"] == 4
     assert _next(http, me, "mcq", "handover").status_code == 200
     assert _next(http, me, "mcq", "juggling").status_code == 404
+
+
+def test_the_queue_counts_my_labels_since_a_time_and_my_labels_list_newest_first(
+    api: ApiServer, http: httpx.Client, db: Session, crew: Crew
+) -> None:
+    first, second = make_episode(db).id, make_episode(db).id
+    me = crew.labeler.headers
+    for episode in (first, second):
+        posted = http.post(
+            f"/api/episodes/{episode}/labels/quality", headers=me, json={"quality": "good"}
+        )
+        assert posted.status_code == 201
+    now = dt.datetime.now(dt.UTC)
+    for since, expected in ((now - dt.timedelta(hours=1), 2), (now + dt.timedelta(hours=1), 0)):
+        items = http.get(
+            "/api/label/queue", headers=me, params={"since": since.isoformat()}
+        ).json()["items"]
+        [entry] = [e for e in items if (e["task"], e["kind"]) == ("pick_place", "quality")]
+        assert (entry["done_by_me"], entry["done_by_me_since"]) == (2, expected)
+    bad = http.get("/api/label/queue", headers=me, params={"since": "yesterday"})
+    assert bad.status_code == 422
+
+    def listed(order: str) -> list[str]:
+        params = {"kind": "quality", "order": order}
+        res = http.get("/api/labels", headers=me, params=params)
+        return [label["episode_id"] for label in res.json()["items"]]
+
+    assert listed("oldest") == [first, second]
+    assert listed("newest") == [second, first]
 
 
 def test_labelers_asking_at_once_get_different_episodes_while_that_stays_below_target(

@@ -3,17 +3,19 @@
 //   const timeline = new Timeline(container, player);
 //   timeline.setThumbs([{ t_s: 12.3, up: false, note: 'drops the cube' }]);
 //   timeline.setMarkers('label', [{ index: 0, name: 'grasp', t_s: 4.2 }]);  // extra layer
+//   new Timeline(container, player, { recordedMarkers: false });  // blind: no tutor/sim row
 //
 // Drawn in SVG, one element per item (class `tl-<kind>`, `data-t` its time in s), so items
 // can be styled, hovered (each has a <title>) and found by tests. From top to bottom:
-// subtask markers (the tutor's ◆, the simulator's ●, extra layers ■), the track with the
+// subtask markers (the tutor's ◆, the simulator's ●; extra layers ■ just below them, so a
+// labeler's copy of a marker does not hide the original), the track with the
 // interventions shaded and the outcome flag at its end, thumbs ▲ up / ▼ down, a time axis.
 // A vertical cursor follows the player; click or drag anywhere to scrub.
 
 const SVG = 'http://www.w3.org/2000/svg';
 const PAD_X = 14;
 const HEIGHT = 92;
-const ROWS = { markers: 14, track: 38, thumbs: 60, axis: 80 };
+const ROWS = { markers: 14, layers: 26, track: 38, thumbs: 60, axis: 80 };
 
 function el(name, attrs = {}, parent = null) {
   const node = document.createElementNS(SVG, name);
@@ -51,10 +53,11 @@ export function interventionSpans(events, end) {
 }
 
 export class Timeline extends EventTarget {
-  constructor(container, player) {
+  constructor(container, player, { recordedMarkers = true } = {}) {
     super();
     this.container = container;
     this.player = player;
+    this.recordedMarkers = recordedMarkers;
     this.thumbs = [];
     this.layers = {};
     this.svg = el('svg', { class: 'timeline', height: HEIGHT, role: 'slider', tabindex: '-1' });
@@ -74,7 +77,8 @@ export class Timeline extends EventTarget {
     this.redraw();
   }
 
-  // An extra marker layer (e.g. a labeler's corrected markers): [{index, name, t_s}].
+  // An extra marker layer (e.g. a labeler's corrected markers): [{index, name, t_s}]; a
+  // marker with `selected: true` is drawn with the class `tl-selected`.
   setMarkers(layer, markers) {
     this.layers[layer] = [...markers];
     this.redraw();
@@ -121,8 +125,9 @@ export class Timeline extends EventTarget {
       }, svg), `intervention ${formatTime(a)}–${formatTime(b)}`);
     }
     this._axis(start, end);
-    const groups = [['tutor', header.markers.tutor], ['sim', header.markers.sim],
-      ...Object.entries(this.layers)];
+    const recorded = this.recordedMarkers
+      ? [['tutor', header.markers.tutor], ['sim', header.markers.sim]] : [];
+    const groups = [...recorded, ...Object.entries(this.layers)];
     groups.forEach(([source, markers]) => {
       for (const m of markers) this._marker(source, m);
     });
@@ -145,16 +150,16 @@ export class Timeline extends EventTarget {
 
   _marker(source, marker) {
     const x = this.x(marker.t_s);
-    const y = ROWS.markers;
+    const y = source === 'tutor' || source === 'sim' ? ROWS.markers : ROWS.layers;
     let shape;
     if (source === 'tutor') {
       shape = el('path', { d: `M${x} ${y - 7} L${x + 6} ${y} L${x} ${y + 7} L${x - 6} ${y} Z` });
     } else if (source === 'sim') {
       shape = el('circle', { cx: x, cy: y, r: 5.5 });
     } else {
-      shape = el('rect', { x: x - 5, y: y - 5, width: 10, height: 10 });
+      shape = el('rect', { x: x - 4, y: y - 4, width: 8, height: 8 });
     }
-    shape.setAttribute('class', `tl-marker tl-marker-${source}`);
+    shape.setAttribute('class', `tl-marker tl-marker-${source}${marker.selected ? ' tl-selected' : ''}`);
     shape.setAttribute('data-t', marker.t_s);
     shape.setAttribute('data-source', source);
     const who = { tutor: 'tutor', sim: 'detected' }[source] || source;
