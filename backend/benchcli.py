@@ -137,6 +137,40 @@ def bench_label(
     typer.echo(json.dumps(result))
 
 
+@bench_app.command("ranking")
+def bench_ranking(
+    episodes: Annotated[int, typer.Option(help="episodes to rank", min=2)] = 200,
+    seeds: Annotated[int, typer.Option(help="independent runs averaged", min=1)] = 3,
+    labelers: Annotated[int, typer.Option(help="bot labelers taking turns", min=1)] = 20,
+    qualities: Annotated[
+        str, typer.Option(help="ground-truth qualities: uniform or recorded")
+    ] = "uniform",
+    max_comparisons: Annotated[
+        int | None, typer.Option(help="most comparisons per run (default 100 per episode)", min=1)
+    ] = None,
+    seed: Annotated[int, typer.Option(help="the first seed")] = 0,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Random vs active pairing: comparisons until the ranking reaches Kendall τ 0.9."""
+    from backend.rewards.bench import QUALITY_DISTRIBUTIONS, run_ranking_benchmark
+
+    if qualities not in QUALITY_DISTRIBUTIONS:
+        choices = ", ".join(QUALITY_DISTRIBUTIONS)
+        typer.echo(f"error: --qualities {qualities!r}; expected one of {choices}", err=True)
+        raise typer.Exit(2)
+    result = run_ranking_benchmark(
+        episodes,
+        seeds=seeds,
+        labelers=labelers,
+        qualities=qualities,
+        max_comparisons=max_comparisons,
+        first_seed=seed,
+    )
+    typer.echo(json.dumps(result))
+
+
 @bench_app.command("queue")
 def bench_queue(
     robots: Annotated[int, typer.Option(help="robots; twice as many tutors queue", min=1)] = 20,

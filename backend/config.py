@@ -79,6 +79,13 @@ class Settings(BaseSettings):
         default=None,
         description="redis://host:port/db; unset means `dfactory up` starts an embedded Redis",
     )
+    database_busy_timeout_s: float = Field(
+        default=10.0,
+        gt=0,
+        le=600,
+        description="SQLite only: how long a write waits for its turn among the process's "
+        "writers, then for other processes' writers; after that the request gets a 503",
+    )
     embedded_redis_port: int = Field(default=6390, ge=1, le=65535)
     storage_dir: Path = Field(default=VAR_DIR / "storage")
     host: str = "127.0.0.1"
@@ -142,6 +149,18 @@ class Settings(BaseSettings):
     )
     job_reconcile_interval_s: float = Field(
         default=15.0, gt=0, description="how often each worker looks for stale jobs"
+    )
+    pairing: Literal["active", "random"] = Field(
+        default="active",
+        description="how /api/label/next picks comparison pairs: active (the most informative "
+        "pair under the current ratings) or random (balanced random pairing)",
+    )
+    reward_debounce_s: float = Field(
+        default=30.0,
+        gt=0,
+        le=3600,
+        description="a task's reward job runs this long after the first label change, once "
+        "for all the changes in between",
     )
     viewer_host: str = Field(default="127.0.0.1", description="bind address of `dfactory viewer`")
     viewer_port: int = Field(default=8100, ge=0, le=65535)

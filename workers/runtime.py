@@ -42,7 +42,9 @@ def session_factory(settings: Settings | None = None) -> sessionmaker[Session]:
     settings = settings or get_settings()
     factory = _factories.get(settings.database_url)
     if factory is None:
-        engine = _engines[settings.database_url] = make_engine(settings.database_url)
+        engine = _engines[settings.database_url] = make_engine(
+            settings.database_url, busy_timeout_s=settings.database_busy_timeout_s
+        )
         factory = _factories[settings.database_url] = make_session_factory(engine)
     return factory
 

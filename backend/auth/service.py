@@ -16,7 +16,7 @@ from sqlalchemy import func, or_, select
 from sqlalchemy.orm import Session
 
 from backend.auth.models import ApiToken, Role, User, UserSession
-from backend.db import utcnow
+from backend.db import utcnow, write_at_commit
 from backend.kit.errors import Conflict, Forbidden, InvalidInput, NotAuthenticated, NotFound
 
 TOKEN_PREFIX = "dft_"
@@ -163,9 +163,10 @@ def resolve_api_token(db: Session, raw: str) -> tuple[User, ApiToken]:
     if user is None or not user.is_active:
         raise NotAuthenticated("invalid or revoked API token")
     # Written at most once a minute: a write per request would serialize every API call
-    # on SQLite's single writer.
+    # on SQLite's single writer. And at commit: set now, the request's next query would
+    # flush it and hold that writer's lock for the rest of the request.
     if token.last_used_at is None or now - token.last_used_at > dt.timedelta(seconds=60):
-        token.last_used_at = now
+        write_at_commit(db, lambda: setattr(token, "last_used_at", now))
     return user, token
 
 

@@ -2,8 +2,9 @@
 
 Every error a handler raises on purpose is a ``DFactoryError``: it carries the HTTP status,
 a stable machine-readable ``code``, a human message and, where useful, what was expected.
-``install_error_handlers`` renders them (and FastAPI's validation errors and the router's
-404/405) as ``{"error": {"code", "message", "detail"}}``, the ``ErrorResponse`` model.
+``install_error_handlers`` renders them (and FastAPI's validation errors, the router's
+404/405, and SQLite's "database is locked" as a 503) as ``{"error": {"code", "message",
+"detail"}}``, the ``ErrorResponse`` model.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, Field
-from sqlalchemy.exc import DataError
+from sqlalchemy.exc import DataError, OperationalError
 from starlette.exceptions import HTTPException
 from starlette.routing import Match
 
@@ -74,6 +75,15 @@ class RateLimited(DFactoryError):
 class Unavailable(DFactoryError):
     status_code = 503
     code = "unavailable"
+
+
+# What SQLite says when a write waited out its busy timeout (the request was rolled back).
+DATABASE_LOCKED = ("database is locked", "database table is locked")
+DATABASE_BUSY_RETRY_S = 1
+
+
+def database_locked(exc: OperationalError) -> bool:
+    return any(text in str(exc.orig) for text in DATABASE_LOCKED)
 
 
 class ErrorInfo(BaseModel):
@@ -152,6 +162,22 @@ def install_error_handlers(app: FastAPI) -> None:
                 {"expected": "text without NUL characters, within the documented lengths"},
             ),
             status_code=422,
+        )
+
+    @app.exception_handler(OperationalError)
+    async def _database_busy(_request: Request, exc: OperationalError) -> JSONResponse:
+        # Writers of other processes (workers, the command line) kept SQLite's lock past
+        # the busy timeout; the transaction was rolled back, so sending again is safe.
+        if not database_locked(exc):
+            raise exc
+        return JSONResponse(
+            error_body(
+                "database_busy",
+                "the database is busy with other writes; nothing was changed, send it again",
+                {"retry_after_s": DATABASE_BUSY_RETRY_S},
+            ),
+            status_code=503,
+            headers={"Retry-After": str(DATABASE_BUSY_RETRY_S)},
         )
 
     @app.exception_handler(RequestValidationError)

@@ -10,6 +10,7 @@ the ``ErrorResponse`` body that ``install_error_handlers`` sends:
 - 400 and 413 where the operation takes a body (unreadable; over ``BodyLimitMiddleware``'s
   limit);
 - 422 where it has parameters or a body, in the project's shape;
+- 503 on a method that changes state (SQLite stayed locked by other processes' writers);
 - and whatever a route declares itself in ``responses=`` (409, 429, 503…), given the body.
 
 Clients and contract tests (schemathesis) then know every status code an operation sends.
@@ -82,6 +83,11 @@ def _add_errors(operation: dict[str, Any], route: APIRoute, method: str, guard_t
             refusals.append("a cookie session must send its X-CSRF-Token")
         if refusals:
             derived[403] = "; ".join(refusals)
+    if method not in SAFE_METHODS:
+        derived[503] = (
+            "the database stayed busy with other writes (SQLite); nothing changed, "
+            "send it again after Retry-After seconds"
+        )
     if "{" in route.path_format:
         derived[404] = "nothing with that id, or not visible to the caller"
     if route.body_field is not None:

@@ -14,7 +14,7 @@ from fastapi import APIRouter, Body, Depends, Query
 from backend.auth.dependencies import AdminOnly, AnyUser, LabelerOnly, Principal, SupervisorOnly
 from backend.auth.dependencies import Staff as StaffOnly
 from backend.auth.models import Role
-from backend.dependencies import RedisDep, SessionDep, on_commit
+from backend.dependencies import CommitOnReturnRoute, RedisDep, SessionDep, on_commit
 from backend.episodes import service as episodes
 from backend.kit.errors import Forbidden
 from backend.kit.pagination import PageParams, page_params
@@ -23,7 +23,8 @@ from backend.labeling import assignment, labels, offers, service, stats
 from backend.labeling import schemas as s
 from backend.labeling.models import LabelKind
 
-router = APIRouter(prefix="/api", tags=["labeling"])
+# Many labelers write at once: each label's transaction ends as its endpoint returns.
+router = APIRouter(prefix="/api", tags=["labeling"], route_class=CommitOnReturnRoute)
 Page = Annotated[PageParams, Depends(page_params)]
 TASK_HELP = "a task name, e.g. pick_place"
 HISTORY_HELP = "true: replaced labels too"

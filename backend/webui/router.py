@@ -74,6 +74,12 @@ def label_compare() -> FileResponse:
     return _page("label-compare.html")
 
 
+@router.get("/labelers")
+def labelers() -> FileResponse:
+    """Quality control: each labeler's pace and agreement, Krippendorff's α per kind."""
+    return _page("labelers.html")
+
+
 @router.get("/docs")
 def swagger_ui() -> FileResponse:
     """The API reference in Swagger UI (try requests from the page)."""

@@ -62,6 +62,7 @@ PUBLIC = {
     ("GET", "/label"),
     ("GET", "/label/episode/{episode_id}"),
     ("GET", "/label/compare"),
+    ("GET", "/labelers"),
     ("GET", "/docs"),
     ("GET", "/redoc"),
     ("GET", "/favicon.ico"),

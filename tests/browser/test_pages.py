@@ -18,7 +18,17 @@ from tests.factories import bearer, make_user, token_for
 from tests.services import ApiServer
 
 pytestmark = pytest.mark.browser
-PAGES = ("/", "/tutor", "/teleop", "/robots", "/robots/s00-r000", "/episodes", "/docs", "/redoc")
+PAGES = (
+    "/",
+    "/tutor",
+    "/teleop",
+    "/robots",
+    "/robots/s00-r000",
+    "/episodes",
+    "/labelers",
+    "/docs",
+    "/redoc",
+)
 
 
 def _offline_page(browser: Browser, blocked: list[str]) -> Page:
@@ -101,10 +111,18 @@ def test_each_role_lands_where_it_can_work_and_the_landing_page_links_it_all(
 
     supervisor = log_in(browser, api, "sue")
     supervisor.wait_for_url("**/robots")
-    assert _links(supervisor) == ["/robots", "/episodes"]
+    assert _links(supervisor) == ["/robots", "/episodes", "/labelers"]
 
     admin = log_in(browser, api, "ann")
-    assert _links(admin) == ["/tutor", "/teleop", "/robots", "/label", "/episodes", "/docs"]
+    assert _links(admin) == [
+        "/tutor",
+        "/teleop",
+        "/robots",
+        "/label",
+        "/episodes",
+        "/labelers",
+        "/docs",
+    ]
 
     nobody = log_in(browser, api, "nora")
     assert _links(nobody) == []

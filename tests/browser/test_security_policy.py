@@ -124,6 +124,11 @@ def test_every_page_works_under_its_policy(
     expect(view.get_by_text("read-only view")).to_be_visible(timeout=20_000)
     expect(supervisor.locator("#robot-state")).not_to_have_text("—")
     seen += policies.violations(supervisor)
+    # Quality control: the labeler table and its charts (uPlot, vendored).
+    supervisor.click("#nav a[href='/labelers']")
+    expect(supervisor.locator("body[data-ready]")).to_be_attached()
+    expect(supervisor.locator("#alpha li")).to_have_count(5)
+    seen += policies.violations(supervisor)
     supervisor.close()
     context.clear_cookies()
 
@@ -158,5 +163,6 @@ def test_every_page_works_under_its_policy(
     assert seen == [], "Chromium refused parts of the pages:\n" + "\n".join(seen)
     expected = {"/", "/tutor", "/teleop", "/viewer/s00-r000/", "/robots", "/robots/s00-r000"}
     expected |= {"/label", "/episodes", f"/episodes/{episode_id}/replay", "/docs", "/redoc"}
+    expected |= {"/labelers"}
     missing = {path for path in expected if not policies.policies.get(path)}
     assert missing == set(), "pages served without a Content-Security-Policy"

@@ -70,6 +70,9 @@ export function destinations(user) {
   if (hasRole(user, 'labeler', 'supervisor')) {
     out.push(['/episodes', 'Episodes', 'Episodes: every recorded episode, its outcome and file']);
   }
+  if (hasRole(user, 'supervisor')) {
+    out.push(['/labelers', 'Labelers', 'Labelers: quality control, agreement with gold and between labelers']);
+  }
   if (hasRole(user, 'admin')) {
     out.push(['/docs', 'API', 'API reference: every endpoint, try it from the page']);
   }

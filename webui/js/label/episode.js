@@ -5,6 +5,10 @@
 // spent on the page as seconds_spent) and opens the next episode of the same queue; the
 // kind asked for (`?kind=`) must be given first. A kind the labeler labeled here before
 // starts from that label and is sent again only when changed.
+//
+// Admins also get "Save as gold" (S): the answers given here become the episode's gold, of
+// each kind given (any episode, offered by the queue or not); the Gold card lists the
+// kinds that have gold and removes one.
 
 import { api, errorText, hasRole, renderNav, requireUser } from '../api.js';
 import { CameraFeed } from '../replay/camera.js';
@@ -15,6 +19,7 @@ import {
   ActiveTimer, EPISODE_KINDS, KINDS, emptyQueueUrl, keepKeysOnPage, keyLegend, nextItemUrl,
   releaseFocus,
 } from './common.js';
+import { GoldPanel } from './gold.js';
 import { MarkersEditor } from './markers.js';
 import { RubricForm } from './rubric.js';
 import { ThumbsEditor } from './thumbs.js';
@@ -35,6 +40,7 @@ const state = {
   thumbs: null,
   markers: null,
   task: null,
+  gold: null, // the Gold card, for admins
 };
 const timer = new ActiveTimer();
 
@@ -90,6 +96,7 @@ function refresh() {
     name.textContent = KINDS[kind];
     const note = sent ? ' · saved' : kind === asked ? ' · asked' : '';
     li.append(name, ` ${kindStatus(kind)}${note}`);
+    if (state.gold?.items[kind]) li.append(Object.assign(document.createElement('span'), { className: 'gold-mark', textContent: ' · ★ gold' }));
     return li;
   }));
   for (const button of $('quality').querySelectorAll('button')) {
@@ -237,6 +244,46 @@ async function submit() {
   }
 }
 
+// ---- gold (admins)
+
+// The kinds with an answer on the page: the rubric complete, a quality, the thumbs or
+// markers as edited, loaded from an earlier label or confirmed for the kind asked for.
+function goldKinds() {
+  return EPISODE_KINDS.filter((kind) => complete(kind) && (touched(kind) || state.prior[kind] || kind === asked));
+}
+
+async function saveGold() {
+  if (!state.gold || state.busy) return;
+  showError(null);
+  const kinds = goldKinds();
+  if (!kinds.length) {
+    say('Nothing to save as gold yet: answer the rubric, give a quality, thumbs or markers first.');
+    return;
+  }
+  const replaced = kinds.filter((kind) => state.gold.items[kind]);
+  state.busy = true;
+  try {
+    const saved = await state.gold.save(Object.fromEntries(kinds.map((kind) => [kind, bodyOf(kind)])));
+    refresh();
+    const left = touched('mcq') && !complete('mcq') ? ' (the rubric is half answered: not saved)' : '';
+    say(`Gold saved: ${saved.map((k) => KINDS[k]).join(', ')}${replaced.length ? ', replacing the previous gold' : ''}${left}.`);
+  } catch (err) {
+    $('label-error').textContent = `${KINDS[err.kind] || 'Gold'}: ${errorText(err)}`;
+  } finally {
+    state.busy = false;
+  }
+}
+
+async function startGold() {
+  for (const element of document.querySelectorAll('.gold-only')) element.hidden = false;
+  const changed = (text) => { refresh(); say(text); };
+  state.gold = new GoldPanel($('gold'), episodeId, { onChange: changed, onError: showError });
+  $('btn-gold').addEventListener('click', saveGold);
+  await state.gold.load();
+  refresh();
+  $('btn-gold').disabled = false;
+}
+
 // ---- wiring
 
 function wireControls(player) {
@@ -294,6 +341,7 @@ function bindKeys(player, legend) {
     '[': when(() => state.markers.select(-1)),
     ']': when(() => state.markers.select(1)),
     Enter: () => submit(),
+    s: when(() => saveGold()),
     '?': () => legend.toggle(),
     Escape: () => legend.hide(),
   };
@@ -381,6 +429,7 @@ async function main() {
   } else {
     $('btn-submit').disabled = false;
   }
+  if (hasRole(user, 'admin')) await startGold().catch(showError);
   releaseFocus();
   timer.restart();
   state.ready = true;

@@ -1,0 +1,1 @@
+"""Rewards from labels: ratings, active pairing, fusion into R and per-frame shaping."""
