@@ -33,11 +33,14 @@ from backend.kit.ratelimit import ConcurrencyGate
 from backend.kit.redis import connect
 from backend.kit.security_headers import API_DOCS_POLICY, SecurityHeaders
 from backend.labeling.router import router as labeling_router
+from backend.leaderboards.moments import MomentStore
+from backend.leaderboards.router import router as leaderboards_router
 from backend.queue.matcher import Matcher
 from backend.queue.router import router as queue_router
 from backend.queue.signals import notify_user
 from backend.replay.router import router as replay_router
 from backend.replay.service import ReplayStore
+from backend.rewards.router import router as rewards_router
 from backend.teleop.hub import Hub
 from backend.teleop.router import router as teleop_router
 from backend.teleop.router import ws_router as teleop_ws_router
@@ -60,6 +63,8 @@ API_ROUTERS = (
     viewer_router,
     labeling_router,
     replay_router,
+    rewards_router,
+    leaderboards_router,
 )
 
 
@@ -102,6 +107,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.aioredis = aioredis.Redis.from_url(settings.require_redis_url())
         app.state.hub = Hub(settings.require_redis_url())
         app.state.replay = ReplayStore(settings.artifacts_dir)
+        app.state.moments = MomentStore(settings.storage_dir, settings.artifacts_dir)
         app.state.password_gate = ConcurrencyGate(
             settings.login_hash_slots, settings.login_hash_wait_s, what="password checks"
         )

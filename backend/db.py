@@ -145,4 +145,5 @@ def import_all_models() -> None:
     import backend.fleet.models
     import backend.jobs.models
     import backend.labeling.models
-    import backend.queue.models  # noqa: F401
+    import backend.queue.models
+    import backend.rewards.models  # noqa: F401

@@ -23,13 +23,22 @@ log = logging.getLogger(__name__)
 # The Celery task that runs each kind, by name, so the API never imports worker code.
 TASK_NAMES: dict[JobKind, str] = {
     JobKind.velocity_normalization: "dfactory.jobs.velocity_normalization",
+    JobKind.rewards: "dfactory.jobs.rewards",
+    JobKind.rating_refit: "dfactory.jobs.rating_refit",
 }
 JOB_QUEUE = "dfactory"
 
 
-def send_job(celery_app: Any, job_id: str, kind: str) -> None:
-    """Send one message that asks a worker to run job ``job_id`` of ``kind`` now."""
-    celery_app.send_task(TASK_NAMES[JobKind(kind)], args=[job_id], task_id=job_id, queue=JOB_QUEUE)
+def send_job(celery_app: Any, job_id: str, kind: str, *, countdown_s: float | None = None) -> None:
+    """Send one message that asks a worker to run job ``job_id`` of ``kind`` now (or
+    ``countdown_s`` [s] from now)."""
+    celery_app.send_task(
+        TASK_NAMES[JobKind(kind)],
+        args=[job_id],
+        task_id=job_id,
+        queue=JOB_QUEUE,
+        countdown=countdown_s,
+    )
 
 
 def send_after_commit(db: Session, celery_app: Any, job: Job) -> None:

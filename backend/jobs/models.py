@@ -20,6 +20,8 @@ from backend.db import Base, UTCDateTime, utcnow
 
 class JobKind(enum.StrEnum):
     velocity_normalization = "velocity_normalization"
+    rewards = "rewards"
+    rating_refit = "rating_refit"
 
 
 class JobStatus(enum.StrEnum):

@@ -18,9 +18,13 @@ from backend.jobs.errors import JobNotFound
 from backend.jobs.models import Job, JobKind, JobStatus
 from backend.kit.errors import Conflict, InvalidInput
 from backend.kit.pagination import PageParams
+from backend.rewards import service as rewards_service
+from backend.rewards.schemas import RatingRefitParams, RewardJobParams
 
 PARAM_SCHEMAS: dict[JobKind, type[BaseModel]] = {
     JobKind.velocity_normalization: VNJobParams,
+    JobKind.rewards: RewardJobParams,
+    JobKind.rating_refit: RatingRefitParams,
 }
 
 
@@ -51,6 +55,12 @@ def prepare_params(db: Session, kind: JobKind, params: dict[str, Any]) -> dict[s
     if kind is JobKind.velocity_normalization:
         assert isinstance(parsed, VNJobParams)
         return datasets_service.prepare_vn_params(db, parsed)
+    if kind is JobKind.rewards:
+        assert isinstance(parsed, RewardJobParams)
+        return rewards_service.prepare_reward_params(db, parsed)
+    if kind is JobKind.rating_refit:
+        assert isinstance(parsed, RatingRefitParams)
+        return rewards_service.prepare_refit_params(db, parsed)
     raise AssertionError(f"no preparation for job kind {kind!r}")  # pragma: no cover
 
 

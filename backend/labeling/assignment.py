@@ -8,7 +8,11 @@ kind, nor a pair they already judged.
 
 Episode kinds go oldest first (by start time), skipping episodes other labelers were just
 given (``backend.labeling.offers``) while that leaves anything below target. Comparisons
-are chosen by ``backend.labeling.pairing.next_pair`` among the least-compared episodes.
+are chosen among the least-compared episodes by ``backend.rewards.active_pairing`` (the
+``pairing`` setting "active", the default: the most informative pair under the current
+ratings) or ``backend.labeling.pairing.next_pair`` ("random"). An active pair just offered
+to another labeler is passed over for the next best, so labelers asking at once get
+different pairs.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 import datetime as dt
 import random
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 import redis
@@ -33,14 +38,18 @@ from backend.labeling.models import (
     ComparisonLabel,
     LabelKind,
 )
-from backend.labeling.pairing import PairCandidate, next_pair
+from backend.labeling.pairing import PairCandidate, next_pair, pair_key
 from backend.labeling.service import all_targets, targets
 from backend.labeling.validation import LABELABLE
+from backend.rewards.active_pairing import next_pair_active
+from backend.rewards.repository import ratings_of
 
 # Oldest candidates looked at per request when skipping others' offers.
 OFFER_LOOKAHEAD = 50
 # Least-compared episodes a pair is drawn from.
 PAIR_CANDIDATES = 500
+# Active pairs tried past those offered to other labelers before one is shared.
+ACTIVE_PAIR_TRIES = 4
 
 
 def _labelable() -> ColumnElement[bool]:
@@ -208,15 +217,21 @@ def next_item(
     kind: LabelKind,
     labeler_id: int,
     rng: random.Random | None = None,
+    *,
+    pairing: str = "active",
 ) -> s.NextEpisode | s.NextPair:
-    """What ``labeler_id`` should label next in ``task`` with ``kind``.
+    """What ``labeler_id`` should label next in ``task`` with ``kind`` (comparisons paired
+    ``pairing``: "active" or "random").
 
     Raises:
         NothingToLabel: the queue is empty for them.
     """
     target = targets(db, task)[kind]
     if kind is LabelKind.comparison:
-        pair = _next_comparison(db, task, labeler_id, target, rng or random.Random())
+        chooser = _active_pair if pairing == "active" else _random_pair
+        pair = _next_comparison(
+            db, client, task, labeler_id, target, rng or random.Random(), chooser
+        )
         return s.NextPair(task=task.name, left_episode_id=pair[0], right_episode_id=pair[1])
     counts = _counts(kind)
     n = func.coalesce(counts.c.n, 0)
@@ -241,8 +256,62 @@ def next_item(
     return s.NextEpisode(kind=kind.value, task=task.name, episode_id=chosen)
 
 
+PairChooser = Callable[
+    [Session, redis.Redis, int, list[PairCandidate], list[frozenset[str]], int, random.Random],
+    tuple[str, str] | None,
+]
+
+
+def _random_pair(
+    db: Session,
+    client: redis.Redis,
+    labeler_id: int,
+    candidates: list[PairCandidate],
+    judged: list[frozenset[str]],
+    target: int,
+    rng: random.Random,
+) -> tuple[str, str] | None:
+    return next_pair(candidates, judged, rng, target=target)
+
+
+def _active_pair(
+    db: Session,
+    client: redis.Redis,
+    labeler_id: int,
+    candidates: list[PairCandidate],
+    judged: list[frozenset[str]],
+    target: int,
+    rng: random.Random,
+) -> tuple[str, str] | None:
+    """The most informative pair not just offered to someone else (the first one found
+    when all tried are), offered to ``labeler_id``."""
+    ratings = ratings_of(db, [c.episode_id for c in candidates])
+    excluded = set(judged)
+    first: tuple[str, str] | None = None
+    for _ in range(ACTIVE_PAIR_TRIES):
+        pair = next_pair_active(candidates, ratings, excluded, rng, target=target)
+        if pair is None:
+            break
+        first = first or pair
+        key = pair_key(*pair)
+        taken = offers.taken_by_others(client, LabelKind.comparison.value, [key], labeler_id)
+        if not taken.get(key):
+            first = pair
+            break
+        excluded.add(frozenset(pair))
+    if first is not None:
+        offers.offer(client, LabelKind.comparison.value, pair_key(*first), labeler_id)
+    return first
+
+
 def _next_comparison(
-    db: Session, task: Task, labeler_id: int, target: int, rng: random.Random
+    db: Session,
+    client: redis.Redis,
+    task: Task,
+    labeler_id: int,
+    target: int,
+    rng: random.Random,
+    chooser: PairChooser,
 ) -> tuple[str, str]:
     counts = _counts(LabelKind.comparison)
     n = func.coalesce(counts.c.n, 0)
@@ -255,7 +324,7 @@ def _next_comparison(
     ).all()
     candidates = [PairCandidate(episode_id, count) for episode_id, count in rows]
     judged = [frozenset(p) for p in _my_pairs(db, task.id, labeler_id)]
-    pair = next_pair(candidates, judged, rng, target=target)
+    pair = chooser(db, client, labeler_id, candidates, judged, target, rng)
     if pair is None:
         raise _nothing(task, LabelKind.comparison)
     return pair

@@ -43,6 +43,7 @@ from backend.labeling.validation import (
     rubric_answers,
     thumbs_events,
 )
+from backend.rewards import updates as rewards
 
 AnyLabel = McqLabel | QualityLabel | ThumbsLabel | MarkerLabel | ComparisonLabel
 Row = TypeVar("Row", McqLabel, QualityLabel, ThumbsLabel, MarkerLabel, ComparisonLabel)
@@ -112,13 +113,14 @@ def submit_mcq(
         seconds_spent=body.seconds_spent,
     )
     _replace_current(db, row, McqLabel.episode_id == episode_id)
+    rewards.labels_changed(db, item.task.id, item.task.name, [episode_id])
     return mcq_public(row, rubric.version)
 
 
 def submit_quality(
     db: Session, labeler_id: int, episode_id: str, body: s.QualityLabelCreate
 ) -> s.QualityLabelPublic:
-    _labelable_by(db, episode_id, labeler_id, "path.episode_id")
+    item = _labelable_by(db, episode_id, labeler_id, "path.episode_id")
     row = QualityLabel(
         episode_id=episode_id,
         labeler_id=labeler_id,
@@ -126,6 +128,7 @@ def submit_quality(
         seconds_spent=body.seconds_spent,
     )
     _replace_current(db, row, QualityLabel.episode_id == episode_id)
+    rewards.labels_changed(db, item.task.id, item.task.name, [episode_id])
     return quality_public(row)
 
 
@@ -140,6 +143,7 @@ def submit_thumbs(
         seconds_spent=body.seconds_spent,
     )
     _replace_current(db, row, ThumbsLabel.episode_id == episode_id)
+    rewards.labels_changed(db, item.task.id, item.task.name, [episode_id])
     return thumbs_public(row)
 
 
@@ -154,6 +158,7 @@ def submit_markers(
         seconds_spent=body.seconds_spent,
     )
     _replace_current(db, row, MarkerLabel.episode_id == episode_id)
+    rewards.labels_changed(db, item.task.id, item.task.name, [episode_id])
     return markers_public(row)
 
 
@@ -180,6 +185,13 @@ def submit_comparison(
         seconds_spent=body.seconds_spent,
     )
     _replace_current(db, row, ComparisonLabel.pair_key == key)
+    # Both episodes' ratings move now; their rewards wait for the debounced job.
+    rewards.comparison_judged(
+        db, left.task.id, row.left_episode_id, row.right_episode_id, row.winner
+    )
+    rewards.labels_changed(
+        db, left.task.id, left.task.name, [row.left_episode_id, row.right_episode_id]
+    )
     return comparison_public(row, left.task.name)
 
 

@@ -39,13 +39,15 @@ class LabelKind(enum.StrEnum):
 
 # Labels of these kinds belong to one episode; a comparison belongs to a pair.
 EPISODE_KINDS = (LabelKind.mcq, LabelKind.quality, LabelKind.thumbs, LabelKind.markers)
-# Targets per episode when an admin set none (comparison: comparisons per episode).
+# Targets per episode when an admin set none (comparison: comparisons per episode). A
+# ranking needs many comparisons: with active pairing, 20 per episode rank 200 simulated
+# episodes at Kendall τ about 0.8 (`dfactory bench ranking`, docs/experiments.md).
 DEFAULT_TARGETS: dict[LabelKind, int] = {
     LabelKind.mcq: 2,
     LabelKind.quality: 2,
     LabelKind.thumbs: 1,
     LabelKind.markers: 1,
-    LabelKind.comparison: 3,
+    LabelKind.comparison: 20,
 }
 
 

@@ -14,7 +14,7 @@ from fastapi import APIRouter, Body, Depends, Query
 from backend.auth.dependencies import AdminOnly, AnyUser, LabelerOnly, Principal, SupervisorOnly
 from backend.auth.dependencies import Staff as StaffOnly
 from backend.auth.models import Role
-from backend.dependencies import CommitOnReturnRoute, RedisDep, SessionDep, on_commit
+from backend.dependencies import CommitOnReturnRoute, RedisDep, SessionDep, SettingsDep, on_commit
 from backend.episodes import service as episodes
 from backend.kit.errors import Forbidden
 from backend.kit.pagination import PageParams, page_params
@@ -22,9 +22,16 @@ from backend.kit.schemas import DbId, IsoDatetime
 from backend.labeling import assignment, labels, offers, service, stats
 from backend.labeling import schemas as s
 from backend.labeling.models import LabelKind
+from backend.rewards.dependencies import RewardJobsOnCommit
 
-# Many labelers write at once: each label's transaction ends as its endpoint returns.
-router = APIRouter(prefix="/api", tags=["labeling"], route_class=CommitOnReturnRoute)
+# Many labelers write at once: each label's transaction ends as its endpoint returns. A
+# label that changes an episode's reward schedules the task's reward job after the commit.
+router = APIRouter(
+    prefix="/api",
+    tags=["labeling"],
+    route_class=CommitOnReturnRoute,
+    dependencies=[RewardJobsOnCommit],
+)
 Page = Annotated[PageParams, Depends(page_params)]
 TASK_HELP = "a task name, e.g. pick_place"
 HISTORY_HELP = "true: replaced labels too"
@@ -270,6 +277,7 @@ def next_to_label(
     principal: LabelerOnly,
     db: SessionDep,
     client: RedisDep,
+    settings: SettingsDep,
     task: Annotated[str, Query(max_length=64, description=TASK_HELP)],
     kind: Annotated[s.Kind, Query(description="which label kind")],
 ) -> Any:
@@ -278,7 +286,9 @@ def next_to_label(
     labelers asking at once are given different episodes while that leaves one below
     target; 404 ``nothing_to_label`` when nothing is left for you."""
     row = service.task_named(db, task)
-    return assignment.next_item(db, client, row, LabelKind(kind), principal.user.id)
+    return assignment.next_item(
+        db, client, row, LabelKind(kind), principal.user.id, pairing=settings.pairing
+    )
 
 
 # --- gold ----------------------------------------------------------------------------------

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as dt
 from collections import defaultdict
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -63,8 +64,27 @@ class Loaded:
     submissions: dict[int, Submissions] = field(default_factory=lambda: defaultdict(Submissions))
 
 
-def _load(db: Session, task_id: int | None) -> Loaded:
-    loaded = Loaded()
+@dataclass(frozen=True)
+class Submitted:
+    """One label submission, replaced ones included: what the stats of labelers read.
+
+    ``item`` is the episode id (episode kinds) or the pair key (comparisons); ``payload``
+    is the kind's payload under its key (comparisons: ``{"choice": left|right|tie}``, named
+    by episode so (a, b) → left and (b, a) → right agree); ``current`` is False once
+    replaced by a newer label.
+    """
+
+    kind: LabelKind
+    item: str
+    labeler_id: int
+    payload: dict[str, Any]
+    at: dt.datetime
+    current: bool
+    seconds_spent: float | None
+
+
+def submitted_labels(db: Session, task_id: int | None) -> Iterator[Submitted]:
+    """Every label submission of one task (or all tasks), every kind."""
     for kind, (model, key) in PAYLOAD_COLUMNS.items():
         query = select(
             model.episode_id,
@@ -79,9 +99,7 @@ def _load(db: Session, task_id: int | None) -> Loaded:
                 Episode.task_id == task_id
             )
         for episode_id, who, value, at, superseded, spent in db.execute(query):
-            loaded.submissions[who].add(at, spent)
-            if superseded is None:
-                loaded.current[kind].append((episode_id, who, {key: value}))
+            yield Submitted(kind, episode_id, who, {key: value}, at, superseded is None, spent)
     pairs = select(
         ComparisonLabel.pair_key,
         ComparisonLabel.labeler_id,
@@ -95,15 +113,14 @@ def _load(db: Session, task_id: int | None) -> Loaded:
     if task_id is not None:
         pairs = pairs.where(ComparisonLabel.task_id == task_id)
     for key, who, left, right, winner, at, superseded, spent in db.execute(pairs):
-        loaded.submissions[who].add(at, spent)
-        if superseded is None:
-            # Named by episode, so (a, b) → left and (b, a) → right agree.
-            choice = {"left": left, "right": right}.get(winner, "tie")
-            loaded.current[LabelKind.comparison].append((key, who, {"choice": choice}))
-    return loaded
+        choice = {"left": left, "right": right}.get(winner, "tie")
+        yield Submitted(
+            LabelKind.comparison, key, who, {"choice": choice}, at, superseded is None, spent
+        )
 
 
-def _gold(db: Session, task_id: int | None) -> dict[tuple[str, str], dict[str, Any]]:
+def current_gold(db: Session, task_id: int | None) -> dict[tuple[str, str], dict[str, Any]]:
+    """The current gold answers of one task (or all): (episode id, kind) → expected."""
     query = select(GoldLabel.episode_id, GoldLabel.kind, GoldLabel.expected).where(
         GoldLabel.superseded_at.is_(None)
     )
@@ -112,6 +129,15 @@ def _gold(db: Session, task_id: int | None) -> dict[tuple[str, str], dict[str, A
             Episode.task_id == task_id
         )
     return {(episode_id, kind): expected for episode_id, kind, expected in db.execute(query)}
+
+
+def _load(db: Session, task_id: int | None) -> Loaded:
+    loaded = Loaded()
+    for label in submitted_labels(db, task_id):
+        loaded.submissions[label.labeler_id].add(label.at, label.seconds_spent)
+        if label.current:
+            loaded.current[label.kind].append((label.item, label.labeler_id, label.payload))
+    return loaded
 
 
 def _row(
@@ -153,7 +179,7 @@ def labeler_stats(db: Session, task: Task | None, only: int | None) -> s.Labeler
     """Stats of every labeler (users with the labeler role, and anyone who labeled), or of
     user ``only``; α and its units are over all labelers either way."""
     loaded = _load(db, task.id if task else None)
-    gold = _gold(db, task.id if task else None)
+    gold = current_gold(db, task.id if task else None)
     users = {
         user.id: user
         for user in db.scalars(select(User).order_by(User.id))

@@ -80,6 +80,18 @@ def labelers() -> FileResponse:
     return _page("labelers.html")
 
 
+@router.get("/leaderboards")
+def leaderboards() -> FileResponse:
+    """Tutors per task and labelers, with their drift; a tutor or labeler sees their own."""
+    return _page("leaderboards.html")
+
+
+@router.get("/rewards")
+def rewards() -> FileResponse:
+    """Rewards per task: R's distribution, the rating ladder, value curves, one track."""
+    return _page("rewards.html")
+
+
 @router.get("/docs")
 def swagger_ui() -> FileResponse:
     """The API reference in Swagger UI (try requests from the page)."""

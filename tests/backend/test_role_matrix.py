@@ -45,6 +45,7 @@ SUPERVISORS = frozenset({S, A})
 STAFF = frozenset({L, S, A})
 VIEWERS = frozenset({T, S, A})  # a tutor only their own robot (the one in ROBOT below)
 LABELERS = frozenset({L, A})
+TUTORS_AND_SUPERVISORS = frozenset({T, S, A})
 
 # Anyone, signed in or not: load balancers, signing in, the static pages (they hold no data;
 # their scripts call the API) and the API's description.
@@ -63,6 +64,8 @@ PUBLIC = {
     ("GET", "/label/episode/{episode_id}"),
     ("GET", "/label/compare"),
     ("GET", "/labelers"),
+    ("GET", "/leaderboards"),
+    ("GET", "/rewards"),
     ("GET", "/docs"),
     ("GET", "/redoc"),
     ("GET", "/favicon.ico"),
@@ -131,6 +134,21 @@ ROLES: dict[tuple[str, str], frozenset[Role]] = {
     ("GET", "/api/episodes/{episode_id}/gold"): SUPERVISORS,
     ("DELETE", "/api/episodes/{episode_id}/gold/{kind}"): ADMINS,
     ("GET", "/api/labelers/stats"): STAFF,
+    # Rewards. Staff read the rating ladder (a labeler without the tutors), weights, rewards
+    # and reward artifacts; admins write weights. An episode's reward is for staff and the
+    # episode's own tutor.
+    ("GET", "/api/ratings"): STAFF,
+    ("GET", "/api/tasks/{task}/reward-weights"): STAFF,
+    ("POST", "/api/tasks/{task}/reward-weights"): ADMINS,
+    ("GET", "/api/episodes/{episode_id}/reward"): SIGNED_IN,
+    ("GET", "/api/rewards"): STAFF,
+    ("GET", "/api/reward-artifacts"): STAFF,
+    ("GET", "/api/reward-artifacts/{artifact_id}"): STAFF,
+    ("GET", "/api/reward-artifacts/{artifact_id}/files/{name}"): STAFF,
+    # Leaderboards: supervisors and admins read every row; a tutor their own tutor rows, a
+    # labeler their own labeler row (with everyone's medians, no names).
+    ("GET", "/api/leaderboards/tutors"): TUTORS_AND_SUPERVISORS,
+    ("GET", "/api/leaderboards/labelers"): STAFF,
     # Jobs spend worker capacity and make the training data: staff read, admins run.
     ("POST", "/api/jobs"): ADMINS,
     ("GET", "/api/jobs"): STAFF,

@@ -239,6 +239,8 @@ def test_a_supervisor_sees_every_labeler_sorts_them_and_reads_the_charts(
     assert [a.get_attribute("href") for a in mine.locator("#nav a").all()] == [
         "/label",
         "/episodes",
+        "/rewards",
+        "/leaderboards",
     ]
 
     # A tutor is told, in a sentence, that the page is not theirs.

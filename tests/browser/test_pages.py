@@ -26,6 +26,8 @@ PAGES = (
     "/robots/s00-r000",
     "/episodes",
     "/labelers",
+    "/leaderboards",
+    "/rewards",
     "/docs",
     "/redoc",
 )
@@ -105,13 +107,13 @@ def test_each_role_lands_where_it_can_work_and_the_landing_page_links_it_all(
     labeler.goto(f"{api.url}/episodes")
     expect(labeler.locator("#episodes-title")).to_have_text("Episodes")
     expect(labeler.locator("#episodes tbody")).to_contain_text("No episodes match.")
-    assert _links(labeler) == ["/label", "/episodes"]
+    assert _links(labeler) == ["/label", "/episodes", "/rewards", "/leaderboards"]
     nav = [a.get_attribute("href") for a in labeler.locator("#nav a").all()]
-    assert nav == ["/label", "/episodes"]
+    assert nav == ["/label", "/episodes", "/rewards", "/leaderboards"]
 
     supervisor = log_in(browser, api, "sue")
     supervisor.wait_for_url("**/robots")
-    assert _links(supervisor) == ["/robots", "/episodes", "/labelers"]
+    assert _links(supervisor) == ["/robots", "/episodes", "/labelers", "/rewards", "/leaderboards"]
 
     admin = log_in(browser, api, "ann")
     assert _links(admin) == [
@@ -121,6 +123,8 @@ def test_each_role_lands_where_it_can_work_and_the_landing_page_links_it_all(
         "/label",
         "/episodes",
         "/labelers",
+        "/rewards",
+        "/leaderboards",
         "/docs",
     ]
 

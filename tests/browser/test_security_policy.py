@@ -129,6 +129,12 @@ def test_every_page_works_under_its_policy(
     expect(supervisor.locator("body[data-ready]")).to_be_attached()
     expect(supervisor.locator("#alpha li")).to_have_count(5)
     seen += policies.violations(supervisor)
+    # Rewards and leaderboards: their tables, sparklines and charts (uPlot).
+    for path in ("/rewards", "/leaderboards"):
+        supervisor.click(f"#nav a[href='{path}']")
+        supervisor.wait_for_url(f"**{path}*")
+        expect(supervisor.locator("body[data-ready]")).to_be_attached()
+        seen += policies.violations(supervisor)
     supervisor.close()
     context.clear_cookies()
 
@@ -163,6 +169,6 @@ def test_every_page_works_under_its_policy(
     assert seen == [], "Chromium refused parts of the pages:\n" + "\n".join(seen)
     expected = {"/", "/tutor", "/teleop", "/viewer/s00-r000/", "/robots", "/robots/s00-r000"}
     expected |= {"/label", "/episodes", f"/episodes/{episode_id}/replay", "/docs", "/redoc"}
-    expected |= {"/labelers"}
+    expected |= {"/labelers", "/rewards", "/leaderboards"}
     missing = {path for path in expected if not policies.policies.get(path)}
     assert missing == set(), "pages served without a Content-Security-Policy"

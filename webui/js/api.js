@@ -73,6 +73,12 @@ export function destinations(user) {
   if (hasRole(user, 'supervisor')) {
     out.push(['/labelers', 'Labelers', 'Labelers: quality control, agreement with gold and between labelers']);
   }
+  if (hasRole(user, 'labeler', 'supervisor')) {
+    out.push(['/rewards', 'Rewards', 'Rewards: R per episode, the rating ladder, progress curves and reward tracks']);
+  }
+  if (hasRole(user, 'tutor', 'labeler', 'supervisor')) {
+    out.push(['/leaderboards', 'Leaderboards', 'Leaderboards: tutors and labelers, and how they drift']);
+  }
   if (hasRole(user, 'admin')) {
     out.push(['/docs', 'API', 'API reference: every endpoint, try it from the page']);
   }

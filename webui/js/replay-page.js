@@ -7,6 +7,7 @@ import { CameraFeed } from './replay/camera.js';
 import { bindReplayKeys, SPEEDS } from './replay/keys.js';
 import { ReplayPlayer } from './replay/player.js';
 import { Timeline, formatTime } from './replay/timeline.js';
+import { showRewardTrack } from './rewards/replay-track.js';
 
 const $ = (id) => document.getElementById(id);
 const episodeId = decodeURIComponent(location.pathname.split('/')[2] || '');
@@ -98,6 +99,8 @@ async function main() {
   fillFacts(player.replay.header, episode);
   wireControls(player);
   wireCamera(player);
+  // Not in blind replays: the reward would tell the comparison's answer.
+  if (!blind) showRewardTrack(player, episodeId).catch(() => null);
 }
 
 main().catch(showError);

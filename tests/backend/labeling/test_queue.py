@@ -50,7 +50,7 @@ def test_oldest_first_below_target_never_own_never_twice(
         "quality": 1,
         "thumbs": 1,
         "markers": 1,
-        "comparison": 3,
+        "comparison": 20,
     }
     assert _entry(http, me, "pick_place", "quality") == {
         "task": "pick_place",

@@ -10,11 +10,12 @@
 import uPlot from '../../vendor/uplot-1.6.32/uPlot.esm.js';
 
 const HEIGHT_PX = 260;
-const FONT = '12px system-ui, sans-serif';
-const INK = '#1d232b';
-const MUTED = '#6b7480';
-const GRID = '#e3e6ea';
-const POINT = '#2f6feb';
+// Shared with the other pages' charts (leaderboards, rewards).
+export const FONT = '12px system-ui, sans-serif';
+export const INK = '#1d232b';
+export const MUTED = '#6b7480';
+export const GRID = '#e3e6ea';
+export const POINT = '#2f6feb';
 
 // The bands of agreement the table colours too: ≥ 0.8 high, ≥ 0.6 middling, below low.
 export function agreementBand(value) {
@@ -38,13 +39,14 @@ function percentAxis() {
 }
 
 // One uPlot in ``element``, rebuilt on each update and resized with its container.
-class Chart {
-  constructor(element, empty) {
+export class Chart {
+  constructor(element, empty, { height = HEIGHT_PX } = {}) {
     this.element = element;
     this.empty = empty;
+    this.height = height;
     this.plot = null;
     new ResizeObserver(() => {
-      if (this.plot) this.plot.setSize({ width: this._width(), height: HEIGHT_PX });
+      if (this.plot) this.plot.setSize({ width: this._width(), height: this.height });
     }).observe(element);
   }
 
@@ -59,7 +61,7 @@ class Chart {
     this.empty.hidden = !emptyText;
     this.element.hidden = Boolean(emptyText);
     if (emptyText) return;
-    this.plot = new uPlot({ width: this._width(), height: HEIGHT_PX, ...opts }, data, this.element);
+    this.plot = new uPlot({ width: this._width(), height: this.height, ...opts }, data, this.element);
   }
 }
 

@@ -1,0 +1,1 @@
+"""Leaderboards: tutors and labelers per task, their drift over time."""
