@@ -35,6 +35,8 @@ from backend.kit.security_headers import API_DOCS_POLICY, SecurityHeaders
 from backend.labeling.router import router as labeling_router
 from backend.leaderboards.moments import MomentStore
 from backend.leaderboards.router import router as leaderboards_router
+from backend.policies.compare import router as policy_compare_router
+from backend.policies.router import router as policies_router
 from backend.queue.matcher import Matcher
 from backend.queue.router import router as queue_router
 from backend.queue.signals import notify_user
@@ -65,6 +67,9 @@ API_ROUTERS = (
     replay_router,
     rewards_router,
     leaderboards_router,
+    # Before the registry's router: /policies/compare is not a policy id.
+    policy_compare_router,
+    policies_router,
 )
 
 
@@ -147,7 +152,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         redoc_url=None,
     )
     install_error_handlers(app)
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(
+        BodyLimitMiddleware,
+        max_bytes=settings.max_body_bytes,
+        larger={("POST", "/api/policies"): settings.max_policy_upload_bytes},
+    )
     # Pages with their own needs set their own policy (the viewer's client does).
     app.add_middleware(
         SecurityHeaders, policies={"/docs": API_DOCS_POLICY, "/redoc": API_DOCS_POLICY}

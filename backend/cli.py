@@ -13,7 +13,9 @@ import typer
 
 from backend.benchcli import bench_app
 from backend.config import Settings
+from backend.experimentcli import experiment_app
 from backend.preflight import PreflightError, check_database, check_port, check_redis, load_settings
+from backend.traincli import train_command
 
 app = typer.Typer(
     help="dfactory: backend of a robot data factory.", no_args_is_help=True, add_completion=False
@@ -21,6 +23,8 @@ app = typer.Typer(
 user_app = typer.Typer(help="Manage user accounts.", no_args_is_help=True)
 app.add_typer(user_app, name="user")
 app.add_typer(bench_app, name="bench")
+app.add_typer(experiment_app, name="experiment")
+app.command("train")(train_command)
 
 
 def _fail(exc: PreflightError) -> None:

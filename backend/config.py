@@ -144,6 +144,11 @@ class Settings(BaseSettings):
         ge=1024,
         description="largest HTTP request body in bytes; larger ones get 413 unread",
     )
+    max_policy_upload_bytes: int = Field(
+        default=2 * 1024**3,
+        ge=1024,
+        description="largest policy checkpoint upload (POST /api/policies) in bytes",
+    )
     job_stale_after_s: float = Field(
         default=120.0, gt=0, description="a job whose heartbeat is older is re-queued"
     )

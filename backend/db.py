@@ -145,5 +145,6 @@ def import_all_models() -> None:
     import backend.fleet.models
     import backend.jobs.models
     import backend.labeling.models
+    import backend.policies.models
     import backend.queue.models
     import backend.rewards.models  # noqa: F401

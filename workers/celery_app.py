@@ -22,7 +22,12 @@ from celery.signals import worker_ready, worker_shutdown
 
 from backend.config import get_settings
 
-TASK_MODULES = ["workers.tasks.velocity_normalization", "workers.tasks.rewards"]
+TASK_MODULES = [
+    "workers.tasks.velocity_normalization",
+    "workers.tasks.rewards",
+    "workers.tasks.train",
+    "workers.tasks.evaluate",
+]
 
 
 def make_celery(broker_url: str | None = None) -> Celery:

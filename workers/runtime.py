@@ -91,8 +91,16 @@ class JobContext:
     sessions: sessionmaker[Session]
     _last_report: float = field(default=0.0, repr=False)
 
-    def report(self, progress: float, message: str, *, force: bool = False) -> None:
-        """Record progress in [0, 1] with a message and renew the heartbeat.
+    def report(
+        self,
+        progress: float,
+        message: str,
+        *,
+        force: bool = False,
+        result: dict[str, Any] | None = None,
+    ) -> None:
+        """Record progress in [0, 1] with a message and renew the heartbeat; ``result``, when
+        given, is stored as the job's partial result (see `lifecycle.beat`).
 
         Reports within `REPORT_INTERVAL_S` of the last one are skipped unless ``force``.
         Raises JobCancelled or JobSuperseded when this attempt must stop.
@@ -103,7 +111,13 @@ class JobContext:
         self._last_report = now
         for db in session_scope(self.sessions):
             lifecycle.beat(
-                db, self.job_id, self.attempt, progress=progress, message=message, now=utcnow()
+                db,
+                self.job_id,
+                self.attempt,
+                progress=progress,
+                message=message,
+                now=utcnow(),
+                result=result,
             )
 
 

@@ -27,6 +27,7 @@ from backend.bots.style import OperatorStyle, sample_style
 from sim_fleet import bus
 from sim_fleet.episode_stats import MotionTrace
 from sim_fleet.recording import EpisodeRecorder
+from sim_fleet.seeds import TRAINING_SEED_STOP, is_training_seed
 from sim_fleet.tasks import TaskProgress, get_task
 from sim_fleet.world import World
 
@@ -70,7 +71,14 @@ def record_demonstration(
         seed: the layout seed and the seed of the bot's random choices.
         tutor_id: the user named as the episode's tutor.
         started_at: the episode's wall-clock start.
+
+    Raises:
+        ValueError: a seed outside the training range (evaluation holds the rest out).
     """
+    if not is_training_seed(seed):
+        raise ValueError(
+            f"seed {seed} is not a training seed: demonstrations use [0, {TRAINING_SEED_STOP})"
+        )
     frame = world.reset(0, task, seed)
     pilot = Pilot(task, style, np.random.default_rng([seed, 0xDE40]), world.object_names)
     progress = TaskProgress(get_task(task), world.object_names)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -20,6 +20,8 @@ class VNJobParams(WriteSchema):
     The episodes are the finished or recovered episodes of ``task`` that have a file and
     match every filter given; ``episode_ids`` alone picks them by id. They are resolved when
     the job is submitted, so the job, and any re-run of it, reads exactly those episodes.
+    The reward artifact is resolved then too (``reward_artifact_id``, None when the task has
+    none).
     """
 
     task: str = Field(min_length=1, max_length=64, description="task name, e.g. pick_place")
@@ -35,6 +37,18 @@ class VNJobParams(WriteSchema):
         default_factory=dict,
         validate_default=True,
         description=f"velocity-normalization parameters, any of {list(VN_FIELDS)}",
+    )
+    selection: Literal["vn", "uniform"] = Field(
+        default="vn",
+        description="vn: velocity-normalized frame selection; uniform: the raw-rate "
+        "baseline, the recorded frames nearest each multiple of 1 / rate_hz",
+    )
+    reward_artifact_id: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=36,
+        description="the rewards artifact (of the task, at its recorded frames) whose "
+        "reward and reward_prog the frames get; default: the task's newest one",
     )
 
     @field_validator("started_after", "started_before")

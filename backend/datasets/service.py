@@ -14,6 +14,7 @@ from backend.episodes.service import EpisodeFilter, filter_episodes
 from backend.fleet import service as fleet_service
 from backend.kit.errors import InvalidInput, NotFound
 from backend.kit.pagination import PageParams
+from backend.rewards.models import RewardArtifact
 
 # Episodes a dataset may be built from: complete files, not discarded or deleted.
 USABLE_STATUSES = (EpisodeStatus.finished, EpisodeStatus.recovered)
@@ -24,9 +25,11 @@ def prepare_vn_params(db: Session, params: VNJobParams) -> dict[str, Any]:
     """Check a VN job's task and episode filter and resolve the filter to episode ids.
 
     Returns the params to store on the job: the request with defaults filled in,
-    ``task_id``, a dataset ``name`` and ``episode_ids`` in start order.
-    Raises NotFound for an unknown task or episode ids that are not usable episodes of the
-    task, InvalidInput when the filter matches no episode.
+    ``task_id``, a dataset ``name``, ``episode_ids`` in start order and the
+    ``reward_artifact_id`` its frames take rewards from (`reward_artifact_for`).
+    Raises NotFound for an unknown task, reward artifact or episode ids that are not usable
+    episodes of the task, InvalidInput when the filter matches no episode or the artifact
+    is not one of the task's at its recorded frames.
     """
     task = fleet_service.get_task_by_name(db, params.task)
     query = select(Episode.id).where(
@@ -64,14 +67,56 @@ def prepare_vn_params(db: Session, params: VNJobParams) -> dict[str, Any]:
             f"the episode filter matches none of the {usable}",
             detail={"filter": {k: v for k, v in given.items() if v is not None}},
         )
+    artifact = reward_artifact_for(db, task.id, params.reward_artifact_id)
     stored = params.model_dump(mode="json")
+    label = "VN" if params.selection == "vn" else "uniform"
     stored.update(
         task=task.name,
         task_id=task.id,
-        name=params.name or f"{task.name} VN {stored['vn']['rate_hz']:g} Hz",
+        name=params.name or f"{task.name} {label} {stored['vn']['rate_hz']:g} Hz",
         episode_ids=episode_ids,
+        reward_artifact_id=None if artifact is None else artifact.id,
     )
     return stored
+
+
+def reward_artifact_for(
+    db: Session, task_id: int, artifact_id: str | None
+) -> RewardArtifact | None:
+    """The rewards artifact a new dataset of the task takes its reward track from: the one
+    given, else the task's newest one computed at the recorded frames (None: there is none).
+
+    Raises NotFound for an unknown id, InvalidInput for an artifact of another task or one
+    computed at a dataset's frames.
+    """
+    if artifact_id is None:
+        return db.scalar(
+            select(RewardArtifact)
+            .where(RewardArtifact.task_id == task_id, RewardArtifact.dataset_id.is_(None))
+            .order_by(RewardArtifact.created_at.desc(), RewardArtifact.id)
+            .limit(1)
+        )
+    artifact = db.get(RewardArtifact, artifact_id)
+    if artifact is None:
+        raise NotFound(
+            f"no reward artifact with id {artifact_id!r}",
+            detail={"field": "params.reward_artifact_id"},
+        )
+    if artifact.task_id != task_id:
+        raise InvalidInput(
+            f"reward artifact {artifact_id} is of another task",
+            detail={"field": "params.reward_artifact_id", "expected": "an artifact of the task"},
+        )
+    if artifact.dataset_id is not None:
+        raise InvalidInput(
+            f"reward artifact {artifact_id} was computed at dataset {artifact.dataset_id}'s "
+            "frames; a new dataset needs one computed at the recorded frames",
+            detail={
+                "field": "params.reward_artifact_id",
+                "expected": "a rewards job of the task (params.task), not of a dataset",
+            },
+        )
+    return artifact
 
 
 def register_dataset(

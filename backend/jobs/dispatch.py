@@ -25,6 +25,8 @@ TASK_NAMES: dict[JobKind, str] = {
     JobKind.velocity_normalization: "dfactory.jobs.velocity_normalization",
     JobKind.rewards: "dfactory.jobs.rewards",
     JobKind.rating_refit: "dfactory.jobs.rating_refit",
+    JobKind.train: "dfactory.jobs.train",
+    JobKind.evaluate: "dfactory.jobs.evaluate",
 }
 JOB_QUEUE = "dfactory"
 

@@ -124,16 +124,26 @@ def beat(
     progress: float,
     message: str,
     now: dt.datetime,
+    result: dict[str, Any] | None = None,
 ) -> None:
-    """Record progress (0-1) and a message, and renew the attempt's lease.
+    """Record progress (0-1) and a message, and renew the attempt's lease. ``result``, when
+    given, replaces the job's result while it runs (partial results a page can show: a
+    train job's loss curve); the final one replaces it again.
 
     Raises JobCancelled when the job was cancelled, JobSuperseded when another attempt owns it.
     """
+    values: dict[str, Any] = {
+        "progress": min(max(progress, 0.0), 1.0),
+        "message": message[:255],
+        "heartbeat_at": now,
+    }
+    if result is not None:
+        values["result"] = result
     owned = _rows(
         db,
         update(Job)
         .where(Job.id == job_id, Job.status == JobStatus.running, Job.attempts == attempt)
-        .values(progress=min(max(progress, 0.0), 1.0), message=message[:255], heartbeat_at=now)
+        .values(**values)
         .execution_options(synchronize_session=False),
     )
     if not owned:

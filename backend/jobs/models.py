@@ -22,6 +22,8 @@ class JobKind(enum.StrEnum):
     velocity_normalization = "velocity_normalization"
     rewards = "rewards"
     rating_refit = "rating_refit"
+    train = "train"
+    evaluate = "evaluate"
 
 
 class JobStatus(enum.StrEnum):

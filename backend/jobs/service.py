@@ -18,6 +18,9 @@ from backend.jobs.errors import JobNotFound
 from backend.jobs.models import Job, JobKind, JobStatus
 from backend.kit.errors import Conflict, InvalidInput
 from backend.kit.pagination import PageParams
+from backend.policies import training as policies_training
+from backend.policies.evaluation import EvaluateJobParams, prepare_evaluate_params
+from backend.policies.schemas import TrainJobParams
 from backend.rewards import service as rewards_service
 from backend.rewards.schemas import RatingRefitParams, RewardJobParams
 
@@ -25,6 +28,8 @@ PARAM_SCHEMAS: dict[JobKind, type[BaseModel]] = {
     JobKind.velocity_normalization: VNJobParams,
     JobKind.rewards: RewardJobParams,
     JobKind.rating_refit: RatingRefitParams,
+    JobKind.train: TrainJobParams,
+    JobKind.evaluate: EvaluateJobParams,
 }
 
 
@@ -61,6 +66,12 @@ def prepare_params(db: Session, kind: JobKind, params: dict[str, Any]) -> dict[s
     if kind is JobKind.rating_refit:
         assert isinstance(parsed, RatingRefitParams)
         return rewards_service.prepare_refit_params(db, parsed)
+    if kind is JobKind.train:
+        assert isinstance(parsed, TrainJobParams)
+        return policies_training.prepare_train_params(db, parsed)
+    if kind is JobKind.evaluate:
+        assert isinstance(parsed, EvaluateJobParams)
+        return prepare_evaluate_params(db, parsed)
     raise AssertionError(f"no preparation for job kind {kind!r}")  # pragma: no cover
 
 

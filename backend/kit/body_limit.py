@@ -16,14 +16,21 @@ from backend.kit.errors import ContentTooLarge, error_body
 
 
 class BodyLimitMiddleware:
-    """Pure ASGI middleware: at most ``max_bytes`` of request body per HTTP request."""
+    """Pure ASGI middleware: at most ``max_bytes`` of request body per HTTP request.
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+    ``larger`` names the (method, path) pairs that take bigger bodies (uploads) and their
+    own limit; their handlers count what they read against it.
+    """
+
+    def __init__(
+        self, app: ASGIApp, max_bytes: int, larger: dict[tuple[str, str], int] | None = None
+    ) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.larger = larger or {}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
+        if scope["type"] != "http" or (scope["method"], scope["path"]) in self.larger:
             await self.app(scope, receive, send)
             return
         declared = _content_length(scope)

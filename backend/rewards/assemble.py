@@ -36,6 +36,7 @@ __all__ = [
     "Assessment",
     "EpisodeInputs",
     "assess",
+    "chosen_markers",
     "episode_track",
     "snapshot_hash",
 ]
@@ -132,6 +133,18 @@ def _marker_sets(episode: EpisodeInputs, n: int) -> list[dict[int, float]]:
     ]
 
 
+def chosen_markers(episode: EpisodeInputs, n: int) -> tuple[dict[int, float], str]:
+    """The markers ``{subtask index: t_s}`` that segment the episode, of its ``n`` subtasks,
+    and where they came from: "labelers", "tutor", "detected" or "none"
+    (``shaping.choose_markers``)."""
+    labelers = _marker_sets(episode, n)
+    tutor = {k: t for k, t in episode.tutor_markers.items() if 0 <= k < n}
+    detected = {k: t for k, t in episode.detected_markers.items() if 0 <= k < n}
+    chosen = shaping.choose_markers(labelers, tutor, detected)
+    source = "labelers" if labelers else "tutor" if tutor else "detected" if detected else "none"
+    return chosen, source
+
+
 def assess(
     episode: EpisodeInputs,
     *,
@@ -163,11 +176,7 @@ def assess(
         quality=[q for _, q in episode.quality],
     )
     fused = fusion.fuse(scores, weights)
-    labelers = _marker_sets(episode, n)
-    tutor = {k: t for k, t in episode.tutor_markers.items() if 0 <= k < n}
-    detected = {k: t for k, t in episode.detected_markers.items() if 0 <= k < n}
-    chosen = shaping.choose_markers(labelers, tutor, detected)
-    source = "labelers" if labelers else "tutor" if tutor else "detected" if detected else "none"
+    chosen, source = chosen_markers(episode, n)
     cuts, segment_scores = shaping.segments_from_markers(
         chosen, _subtask_scores(episode, rubrics, n)
     )

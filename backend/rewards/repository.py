@@ -279,6 +279,37 @@ def _for_task(model: Any, task_id: int) -> Any:
     )
 
 
+def load_markers(
+    db: Session, task_id: int, subtasks: Sequence[str], episodes: dict[str, EpisodeInputs]
+) -> None:
+    """Fill in the markers of ``episodes`` (episodes of the task): the labelers' current
+    markers labels, the tutor's presses and the simulator's detections (by subtask index)."""
+    for k in db.scalars(_for_task(MarkerLabel, task_id)):
+        if k.episode_id in episodes:
+            episodes[k.episode_id].markers.append((k.id, list(k.markers)))
+    markers = db.execute(
+        select(
+            SubtaskMarker.episode_id,
+            SubtaskMarker.name,
+            SubtaskMarker.index,
+            SubtaskMarker.t_s,
+            SubtaskMarker.source,
+        )
+        .join(Episode, Episode.id == SubtaskMarker.episode_id)
+        .where(Episode.task_id == task_id)
+        .order_by(SubtaskMarker.t_s)
+    )
+    for e, name, index, t_s, source in markers:
+        if e not in episodes:
+            continue
+        if source == "sim":
+            # Detections are stored by ordinal; the task's subtask list gives the index.
+            k = subtasks.index(name) if name in subtasks else int(index)
+            episodes[e].detected_markers.setdefault(k, float(t_s))
+        else:
+            episodes[e].tutor_markers.setdefault(int(index), float(t_s))
+
+
 def load_task_inputs(
     db: Session, task_id: int, subtasks: Sequence[str], episode_ids: Sequence[str] | None = None
 ) -> TaskInputs:
@@ -321,8 +352,6 @@ def load_task_inputs(
         episodes[q.episode_id].quality.append((q.id, q.quality))
     for t in rows(ThumbsLabel):
         episodes[t.episode_id].thumbs.append((t.id, list(t.events)))
-    for k in rows(MarkerLabel):
-        episodes[k.episode_id].markers.append((k.id, list(k.markers)))
     rubric_ids = {rubric for ep in episodes.values() for _, rubric, _, _ in ep.mcq}
     rubrics = {
         r.id: list(r.questions) for r in db.scalars(select(Rubric).where(Rubric.id.in_(rubric_ids)))
@@ -332,27 +361,7 @@ def load_task_inputs(
         for e in (left, right):
             if e in episodes:
                 episodes[e].comparison_ids.append(i)
-    markers = db.execute(
-        select(
-            SubtaskMarker.episode_id,
-            SubtaskMarker.name,
-            SubtaskMarker.index,
-            SubtaskMarker.t_s,
-            SubtaskMarker.source,
-        )
-        .join(Episode, Episode.id == SubtaskMarker.episode_id)
-        .where(Episode.task_id == task_id)
-        .order_by(SubtaskMarker.t_s)
-    )
-    for e, name, index, t_s, source in markers:
-        if e not in episodes:
-            continue
-        if source == "sim":
-            # Detections are stored by ordinal; the task's subtask list gives the index.
-            k = subtasks.index(name) if name in subtasks else int(index)
-            episodes[e].detected_markers.setdefault(k, float(t_s))
-        else:
-            episodes[e].tutor_markers.setdefault(int(index), float(t_s))
+    load_markers(db, task_id, subtasks, episodes)
     ratings = task_ratings(db, task_id)
     return TaskInputs(task_id, list(subtasks), episodes, rubrics, comparisons, ratings)
 

@@ -92,6 +92,12 @@ def rewards() -> FileResponse:
     return _page("rewards.html")
 
 
+@router.get("/policies")
+def policies() -> FileResponse:
+    """Trained policies: loss curves, evaluations, download; training for admins."""
+    return _page("policies.html")
+
+
 @router.get("/docs")
 def swagger_ui() -> FileResponse:
     """The API reference in Swagger UI (try requests from the page)."""

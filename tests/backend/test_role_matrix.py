@@ -66,6 +66,7 @@ PUBLIC = {
     ("GET", "/labelers"),
     ("GET", "/leaderboards"),
     ("GET", "/rewards"),
+    ("GET", "/policies"),
     ("GET", "/docs"),
     ("GET", "/redoc"),
     ("GET", "/favicon.ico"),
@@ -156,6 +157,15 @@ ROLES: dict[tuple[str, str], frozenset[Role]] = {
     ("POST", "/api/jobs/{job_id}/cancel"): ADMINS,
     ("GET", "/api/datasets"): STAFF,
     ("GET", "/api/datasets/{dataset_id}"): STAFF,
+    # Policies: supervisors and admins read the registry and download checkpoints; admins
+    # retire and upload.
+    ("GET", "/api/policies"): SUPERVISORS,
+    ("GET", "/api/policies/compare"): SUPERVISORS,
+    ("POST", "/api/policies"): ADMINS,
+    ("GET", "/api/policies/{policy_id}"): SUPERVISORS,
+    ("GET", "/api/policies/{policy_id}/evaluations"): SUPERVISORS,
+    ("GET", "/api/policies/{policy_id}/download"): SUPERVISORS,
+    ("POST", "/api/policies/{policy_id}/retire"): ADMINS,
     # The 3D view: the robot's own tutor drives, supervisors and admins watch.
     ("GET", "/api/viewer/{robot_id}"): VIEWERS,
     ("GET", "/viewer/{robot_id}/"): VIEWERS,

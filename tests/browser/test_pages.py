@@ -28,6 +28,7 @@ PAGES = (
     "/labelers",
     "/leaderboards",
     "/rewards",
+    "/policies",
     "/docs",
     "/redoc",
 )
@@ -113,7 +114,14 @@ def test_each_role_lands_where_it_can_work_and_the_landing_page_links_it_all(
 
     supervisor = log_in(browser, api, "sue")
     supervisor.wait_for_url("**/robots")
-    assert _links(supervisor) == ["/robots", "/episodes", "/labelers", "/rewards", "/leaderboards"]
+    assert _links(supervisor) == [
+        "/robots",
+        "/episodes",
+        "/labelers",
+        "/rewards",
+        "/leaderboards",
+        "/policies",
+    ]
 
     admin = log_in(browser, api, "ann")
     assert _links(admin) == [
@@ -125,6 +133,7 @@ def test_each_role_lands_where_it_can_work_and_the_landing_page_links_it_all(
         "/labelers",
         "/rewards",
         "/leaderboards",
+        "/policies",
         "/docs",
     ]
 

@@ -83,6 +83,7 @@ def test_vn_job_builds_a_dataset(http: httpx.Client, db: Session, settings: Sett
         "frames.parquet",
         "manifest.json",
         "report.png",
+        "stats.json",
     ]
     assert [p.name for p in folder.parent.iterdir()] == [folder.name], "no staging left"
     assert (folder / "report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -79,6 +79,9 @@ export function destinations(user) {
   if (hasRole(user, 'tutor', 'labeler', 'supervisor')) {
     out.push(['/leaderboards', 'Leaderboards', 'Leaderboards: tutors and labelers, and how they drift']);
   }
+  if (hasRole(user, 'supervisor')) {
+    out.push(['/policies', 'Policies', 'Policies: trained policies, their losses and evaluations']);
+  }
   if (hasRole(user, 'admin')) {
     out.push(['/docs', 'API', 'API reference: every endpoint, try it from the page']);
   }

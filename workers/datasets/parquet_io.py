@@ -17,6 +17,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+# The version of a dataset folder's layout (manifest ``format``); bumped when columns change.
+DATASET_FORMAT = "dfactory.vn_dataset/2"
 # Rows per row group: large enough to read fast, small enough to stream while writing.
 ROW_GROUP_ROWS = 65_536
 COMPRESSION = "zstd"
@@ -28,8 +30,11 @@ def fixed_list(values: np.ndarray) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel()), flat.shape[1])
 
 
-def frames_schema(widths: Mapping[str, int]) -> pa.Schema:
-    """Schema of ``frames.parquet``: index columns, then one list column per array."""
+def frames_schema(
+    widths: Mapping[str, int], scalars: Mapping[str, pa.DataType] | None = None
+) -> pa.Schema:
+    """Schema of ``frames.parquet``: index columns, the per-frame scalars (``scalars``: name
+    -> type, e.g. task_index int32), then one list column per array."""
     index = [
         pa.field("episode_id", pa.string()),
         pa.field("episode_index", pa.int32()),
@@ -38,15 +43,22 @@ def frames_schema(widths: Mapping[str, int]) -> pa.Schema:
         pa.field("source_frame", pa.int32()),
         pa.field("source_t_s", pa.float64()),
     ]
+    values = [pa.field(name, kind) for name, kind in (scalars or {}).items()]
     arrays = [pa.field(name, pa.list_(pa.float32(), width)) for name, width in widths.items()]
-    return pa.schema(index + arrays)
+    return pa.schema(index + values + arrays)
 
 
 class FramesWriter:
     """Streams episodes into ``frames.parquet``, ``ROW_GROUP_ROWS`` rows per row group."""
 
-    def __init__(self, path: Path, widths: Mapping[str, int]) -> None:
-        self.schema = frames_schema(widths)
+    def __init__(
+        self,
+        path: Path,
+        widths: Mapping[str, int],
+        scalars: Mapping[str, pa.DataType] | None = None,
+    ) -> None:
+        self.schema = frames_schema(widths, scalars)
+        self._widths = dict(widths)
         self._writer = pq.ParquetWriter(path, self.schema, compression=COMPRESSION)
         self._pending: list[pa.Table] = []
         self._pending_rows = 0
@@ -61,7 +73,8 @@ class FramesWriter:
         source_t_s: np.ndarray,
         arrays: Mapping[str, np.ndarray],
     ) -> None:
-        """Append one episode's N output frames; every array has N rows."""
+        """Append one episode's N output frames; every array has N rows (scalars: (N,),
+        arrays: (N, width))."""
         n = int(out_t_s.shape[0])
         columns: dict[str, Any] = {
             "episode_id": pa.array([episode_id] * n, pa.string()),
@@ -72,7 +85,10 @@ class FramesWriter:
             "source_t_s": pa.array(source_t_s.astype(np.float64)),
         }
         for name in self.schema.names[len(columns) :]:
-            columns[name] = fixed_list(arrays[name])
+            if name in self._widths:
+                columns[name] = fixed_list(arrays[name])
+            else:
+                columns[name] = pa.array(arrays[name], self.schema.field(name).type)
         self._pending.append(pa.Table.from_pydict(columns, schema=self.schema))
         self._pending_rows += n
         self.rows += n

@@ -15,6 +15,7 @@ Pure numpy; arrays are float32 as stored, arm-major (left then right) when flatt
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -75,7 +76,8 @@ class EpisodeArrays:
     """The recorded arrays a dataset is made of, float32 as stored (see `EpisodeData`).
 
     qpos: (T, n); ee_pos, target_pos: (T, 2, 3) [m]; ee_quat, target_quat: (T, 2, 4);
-    gripper: (T, 2) opening in [0, 1].
+    gripper: (T, 2) opening in [0, 1]; object_pos: (T, m, 3) [m], object_quat: (T, m, 4)
+    (w, x, y, z), the task's m objects in the file's ``object_names`` order.
     """
 
     qpos: F32
@@ -84,15 +86,24 @@ class EpisodeArrays:
     gripper: F32
     target_pos: F32
     target_quat: F32
+    object_pos: F32
+    object_quat: F32
 
     @classmethod
-    def of(cls, episode: EpisodeData, window: slice = slice(None)) -> EpisodeArrays:
-        """The arrays of `episode`'s frames in `window`."""
+    def of(
+        cls,
+        episode: EpisodeData,
+        window: slice = slice(None),
+        objects: Sequence[int] | None = None,
+    ) -> EpisodeArrays:
+        """The arrays of `episode`'s frames in `window`; `objects` picks and orders the
+        object rows (indexes into ``episode.object_names``; None: all, as recorded)."""
+        rows = slice(None) if objects is None else list(objects)
+        arrays = {f.name: getattr(episode, f.name)[window] for f in fields(cls)}
+        arrays["object_pos"] = arrays["object_pos"][:, rows]
+        arrays["object_quat"] = arrays["object_quat"][:, rows]
         return cls(
-            **{
-                f.name: np.ascontiguousarray(getattr(episode, f.name)[window], dtype=np.float32)
-                for f in fields(cls)
-            }
+            **{name: np.ascontiguousarray(v, dtype=np.float32) for name, v in arrays.items()}
         )
 
     @property
@@ -103,7 +114,9 @@ class EpisodeArrays:
 def training_arrays(episode: EpisodeArrays, indices: ArrayLike) -> dict[str, F32]:
     """Observation and action arrays of `episode` at the selected `indices`, each (N, width).
 
-    Columns: observation.qpos (n joints) and the `POSE_COLUMNS`. Deltas are summed in float64.
+    Columns: observation.qpos (n joints), observation.object_pos (3m) and
+    observation.object_quat (4m), object-major, and the `POSE_COLUMNS`. Deltas are summed in
+    float64.
     """
     k = np.asarray(indices)
     n = k.shape[0]
@@ -115,6 +128,8 @@ def training_arrays(episode: EpisodeArrays, indices: ArrayLike) -> dict[str, F32
         "observation.ee_pos": episode.ee_pos[k].reshape(n, 6),
         "observation.ee_quat": episode.ee_quat[k].reshape(n, 8),
         "observation.gripper": gripper[k],
+        "observation.object_pos": episode.object_pos[k].reshape(n, -1),
+        "observation.object_quat": episode.object_quat[k].reshape(n, -1),
         "action.target_pos": target_pos[k],
         "action.target_quat": episode.target_quat[k].reshape(n, 8),
         "action.gripper": gripper[following],

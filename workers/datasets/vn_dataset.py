@@ -2,14 +2,20 @@
 
 ``build_vn_dataset`` reads every episode (pass 1: the motion VN needs), measures the task's
 speed statistics, then selects frames per episode and writes its training rows (pass 2).
-The arrays of the episodes that fit in `CACHE_BYTES` are kept from pass 1; the rest are
-read again. The folder it writes holds:
+Frames are selected by VN (``selection="vn"``) or, for the raw-rate baseline, by plain
+downsampling to the same rate (``"uniform"``, `uniform_frames`). The arrays of the episodes
+that fit in `CACHE_BYTES` are kept from pass 1; the rest are read again. The folder it
+writes holds:
 
     frames.parquet    one row per output frame: episode, output index and time, the source
-                      frame it took and that frame's time, observations and actions
+                      frame it took and that frame's time, task_index, subtask_index,
+                      reward and reward_prog (with a reward artifact, `frame_labels`),
+                      observations (with the task's object poses) and actions
                       (`training_arrays`)
-    episodes.parquet  one row per episode (also in the manifest)
-    manifest.json     parameters, task statistics, speed variance, per-episode rows, version
+    episodes.parquet  one row per episode (also in the manifest), with R when rewarded
+    stats.json        per-column normalization statistics over all frames (`stats`)
+    manifest.json     parameters, task statistics, speed variance, per-episode rows, the
+                      object, task and subtask names the columns refer to, version
     report.png        per-episode perceived-speed distributions before and after (`report`)
 
 Only frames inside an episode's trim window are used; ``source_frame`` still counts from
@@ -21,7 +27,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,8 +37,16 @@ import pyarrow as pa
 
 from backend import __version__
 from sim_fleet.episode_reader import EpisodeData, read_episode
-from workers.datasets.parquet_io import FramesWriter, write_rows
+from sim_fleet.tasks import UnknownTaskError, get_task
+from workers.datasets.frame_labels import (
+    SUBTASK_INDEX_DEFINITION,
+    RewardTracks,
+    file_markers,
+    subtask_indexes,
+)
+from workers.datasets.parquet_io import DATASET_FORMAT, FramesWriter, write_rows
 from workers.datasets.report import speed_report_png
+from workers.datasets.stats import STATS_FILE, write_stats
 from workers.datasets.training_arrays import POSE_COLUMNS, EpisodeArrays, training_arrays
 from workers.runtime import JobInputError
 from workers.vn import (
@@ -47,7 +61,8 @@ from workers.vn import (
     uniform_frames,
 )
 
-FORMAT = "dfactory.vn_dataset/1"
+FORMAT = DATASET_FORMAT
+SELECTIONS = ("vn", "uniform")
 CACHE_BYTES = 256 * 2**20
 # Share of the progress bar each pass takes; the rest is the variance and the report.
 READ_SHARE, WRITE_SHARE = 0.4, 0.5
@@ -57,7 +72,6 @@ VARIANCE_DEFINITION = (
     "medians across episodes, and of their natural logs; baseline = uniform downsampling to "
     "the same rate"
 )
-
 Progress = Callable[[float, str], None]
 
 
@@ -101,6 +115,10 @@ class _Inputs:
     cache: dict[str, EpisodeArrays] = field(default_factory=dict)
     skipped: list[dict[str, str]] = field(default_factory=list)
     joint_names: tuple[str, ...] = ()
+    object_names: tuple[str, ...] = ()
+    # Per kept episode: its rows of the objects (in object_names order) and its markers.
+    object_rows: list[list[int]] = field(default_factory=list)
+    markers: list[dict[int, float]] = field(default_factory=list)
 
 
 def episode_motion(episode: EpisodeData, window: slice = slice(None)) -> EpisodeMotion:
@@ -112,8 +130,30 @@ def episode_motion(episode: EpisodeData, window: slice = slice(None)) -> Episode
     return EpisodeMotion(t_s=episode.t_s[window], ee_pos=episode.ee_pos[window], gripper=closure)
 
 
+def dataset_object_names(task: str, recorded: Sequence[str]) -> tuple[str, ...]:
+    """The objects a dataset observes: the registered task's objects when the file has them
+    all, else every recorded object, in the file's order."""
+    try:
+        wanted = get_task(task).objects
+    except UnknownTaskError:
+        return tuple(recorded)
+    return tuple(wanted) if set(wanted) <= set(recorded) else tuple(recorded)
+
+
+def _object_rows(episode: EpisodeData, names: Sequence[str]) -> list[int]:
+    missing = [n for n in names if n not in episode.object_names]
+    if missing:
+        raise ValueError(f"objects {missing} are not recorded (it has {episode.object_names})")
+    return [episode.object_names.index(n) for n in names]
+
+
 def _read_all(
-    sources: Sequence[EpisodeSource], skipped: Sequence[dict[str, str]], report: Progress
+    sources: Sequence[EpisodeSource],
+    skipped: Sequence[dict[str, str]],
+    report: Progress,
+    task: str,
+    subtasks: Sequence[str],
+    markers: Mapping[str, Mapping[int, float]] | None,
 ) -> _Inputs:
     found = _Inputs(skipped=list(skipped))
     cached_bytes = 0
@@ -124,16 +164,26 @@ def _read_all(
             motion = episode_motion(episode, window)
             if found.kept and episode.joint_names != found.joint_names:
                 raise ValueError(f"joints {list(episode.joint_names)} differ from the first")
+            names = found.object_names if found.kept else None
+            names = names or dataset_object_names(task, episode.object_names)
+            rows = _object_rows(episode, names)
         except (OSError, ValueError) as exc:
             found.skipped.append({"episode_id": source.episode_id, "reason": str(exc)[:300]})
         else:
             found.joint_names = episode.joint_names
+            found.object_names = names
             found.kept.append(source)
             found.motions.append(motion)
             found.offsets.append(int(window.start))
-            size = motion.t_s.size * (len(episode.joint_names) + 30) * 4
+            found.object_rows.append(rows)
+            found.markers.append(
+                file_markers(episode, subtasks)
+                if markers is None
+                else dict(markers.get(source.episode_id, {}))
+            )
+            size = motion.t_s.size * (len(episode.joint_names) + 30 + 7 * len(rows)) * 4
             if cached_bytes + size <= CACHE_BYTES:
-                found.cache[source.episode_id] = EpisodeArrays.of(episode, window)
+                found.cache[source.episode_id] = EpisodeArrays.of(episode, window, rows)
                 cached_bytes += size
         report(READ_SHARE * (k + 1) / len(sources), f"read {k + 1} of {len(sources)} episodes")
     if not found.kept:
@@ -151,36 +201,65 @@ def _median(speed: np.ndarray) -> float | None:
     return float(np.median(speed)) if speed.size else None
 
 
+def _widths(found: _Inputs) -> dict[str, int]:
+    m = len(found.object_names)
+    return {
+        "observation.qpos": len(found.joint_names),
+        "observation.object_pos": 3 * m,
+        "observation.object_quat": 4 * m,
+        **POSE_COLUMNS,
+    }
+
+
+def _scalars(rewards: RewardTracks | None) -> dict[str, pa.DataType]:
+    scalars = {"task_index": pa.int32(), "subtask_index": pa.int32()}
+    if rewards is not None:
+        scalars.update(reward=pa.float64(), reward_prog=pa.float64())
+    return scalars
+
+
 def _write_frames(
     out_dir: Path,
     found: _Inputs,
     stats: TaskSpeedStats,
     params: VNParams,
     report: Progress,
+    selection_kind: str,
+    rewards: RewardTracks | None,
 ) -> tuple[list[dict[str, Any]], list[np.ndarray], list[np.ndarray], int]:
     """Pass 2: select, materialize and write; returns rows, speeds before/after, frame count."""
-    widths = {"observation.qpos": len(found.joint_names), **POSE_COLUMNS}
     rows: list[dict[str, Any]] = []
     before_all: list[np.ndarray] = []
     after_all: list[np.ndarray] = []
     n = len(found.kept)
-    with FramesWriter(out_dir / "frames.parquet", widths) as writer:
+    with FramesWriter(out_dir / "frames.parquet", _widths(found), _scalars(rewards)) as writer:
         for i, (source, motion) in enumerate(zip(found.kept, found.motions, strict=True)):
             arrays = found.cache.pop(source.episode_id, None)
             if arrays is None:
                 episode = read_episode(source.path)
-                arrays = EpisodeArrays.of(episode, source.window(episode.t_s))
-            selection = select_frames(motion.t_s, motion.ee_pos, motion.gripper, stats, params)
+                window = source.window(episode.t_s)
+                arrays = EpisodeArrays.of(episode, window, found.object_rows[i])
             uniform = uniform_frames(motion.t_s, params.rate_hz)
+            if selection_kind == "uniform":
+                selection = uniform
+            else:
+                selection = select_frames(motion.t_s, motion.ee_pos, motion.gripper, stats, params)
             k = selection.indices
+            source_frames = k + found.offsets[i]
+            columns: dict[str, np.ndarray] = {
+                **training_arrays(arrays, k),
+                "task_index": np.zeros(k.size, dtype=np.int32),
+                "subtask_index": subtask_indexes(found.markers[i], motion.t_s[k]),
+            }
+            row_extra: dict[str, Any] = {}
+            if rewards is not None:
+                columns["reward"], columns["reward_prog"] = rewards.for_frames(
+                    source.episode_id, np.arange(k.size), source_frames
+                )
+                row_extra["R"] = rewards.R.get(source.episode_id)
             first_row = writer.rows
             writer.write_episode(
-                source.episode_id,
-                i,
-                selection.out_t_s,
-                k + found.offsets[i],
-                motion.t_s[k],
-                training_arrays(arrays, k),
+                source.episode_id, i, selection.out_t_s, source_frames, motion.t_s[k], columns
             )
             before = _moving_speed(motion.ee_pos, uniform.indices, params)
             after = _moving_speed(motion.ee_pos, k, params)
@@ -200,6 +279,8 @@ def _write_frames(
                     "speedup": selection.speedup,
                     "baseline_median_speed_m_s": _median(before),
                     "vn_median_speed_m_s": _median(after),
+                    "subtasks_completed": len(found.markers[i]),
+                    **row_extra,
                 }
             )
             report(READ_SHARE + WRITE_SHARE * (i + 1) / n, f"normalized {i + 1} of {n} episodes")
@@ -219,19 +300,39 @@ def build_vn_dataset(
     job_id: str | None = None,
     progress: Progress | None = None,
     skipped: Sequence[dict[str, str]] = (),
+    selection: str = "vn",
+    subtasks: Sequence[str] = (),
+    markers: Mapping[str, Mapping[int, float]] | None = None,
+    rewards: RewardTracks | None = None,
 ) -> DatasetBuild:
-    """Write the VN dataset of ``sources`` into the empty folder ``out_dir``.
+    """Write the dataset of ``sources`` into the empty folder ``out_dir``.
 
-    Unreadable episodes, and those with fewer than two frames in their trim window or
-    another joint layout than the first, are skipped and listed in the manifest after
-    ``skipped`` (episodes the caller left out, with the reason). ``progress(fraction,
-    message)`` is called after every episode. Raises JobInputError when no episode can be
-    used and VNInputError (from `task_statistics`) when none of them moves.
+    Args:
+        selection: "vn" (velocity-normalized frame selection) or "uniform" (every frame
+            nearest a multiple of 1 / rate_hz: the raw-rate baseline at the same rate).
+        subtasks: the task's subtask names, in order (what subtask_index counts).
+        markers: each episode's chosen markers ``{subtask index: t_s}`` (labelers' >
+            tutor's > detected, by the caller); None: read from each file (tutor's presses,
+            else the detections). An episode missing from the mapping has none.
+        rewards: the reward artifact's tracks of these episodes (`read_reward_tracks`);
+            None: no reward columns and no R.
+
+    Unreadable episodes, and those with fewer than two frames in their trim window,
+    another joint layout than the first or without the first's objects, are skipped and
+    listed in the manifest after ``skipped`` (episodes the caller left out, with the
+    reason). ``progress(fraction, message)`` is called after every episode. Raises
+    JobInputError when no episode can be used, ValueError for an unknown ``selection`` and
+    VNInputError (from `task_statistics`) when none of the episodes moves.
     """
+    if selection not in SELECTIONS:
+        raise ValueError(f"selection must be one of {list(SELECTIONS)}, got {selection!r}")
     report = progress or (lambda _fraction, _message: None)
-    found = _read_all(sources, skipped, report)
+    found = _read_all(sources, skipped, report, task, subtasks, markers)
     stats = task_statistics(found.motions, params)
-    rows, before, after, frame_count = _write_frames(out_dir, found, stats, params, report)
+    rows, before, after, frame_count = _write_frames(
+        out_dir, found, stats, params, report, selection, rewards
+    )
+    write_stats(out_dir)
 
     report(READ_SHARE + WRITE_SHARE, "measuring the speed variance")
     try:
@@ -265,6 +366,7 @@ def build_vn_dataset(
             "pyarrow": pa.__version__,
         },
         "params": params.to_dict(),
+        "selection": selection,
         "task_statistics": stats.to_dict(),
         "variance": variance,
         "variance_note": variance_note,
@@ -274,10 +376,18 @@ def build_vn_dataset(
         "source_frame_count": int(sum(m.t_s.size for m in found.motions)),
         "episode_seconds": episode_seconds,
         "joint_names": list(found.joint_names),
-        "columns": {"observation.qpos": len(found.joint_names), **POSE_COLUMNS},
+        "object_names": list(found.object_names),
+        "tasks": [task],
+        "subtasks": list(subtasks),
+        "subtask_index_definition": SUBTASK_INDEX_DEFINITION,
+        "columns": _widths(found),
+        "scalar_columns": {k: str(v) for k, v in _scalars(rewards).items()},
+        "frame_period_s": 1.0 / params.rate_hz,
+        "rewards": None if rewards is None else rewards.summary(rows),
         "files": {
             "frames": "frames.parquet",
             "episodes": "episodes.parquet",
+            "stats": STATS_FILE,
             "report": "report.png",
         },
         "report_episodes": shown,
@@ -293,9 +403,11 @@ def build_vn_dataset(
         manifest=manifest,
         result={
             "dataset_id": dataset_id,
+            "selection": selection,
             "episode_count": len(rows),
             "frame_count": frame_count,
             "skipped": len(found.skipped),
+            "reward_artifact_id": None if rewards is None else rewards.artifact_id,
             "variance": _variance_summary(variance),
             "task_statistics": stats.to_dict(),
         },

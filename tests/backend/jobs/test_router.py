@@ -73,7 +73,7 @@ def test_bad_params_are_refused_and_create_no_job(
 
 
 def test_unknown_kind_lists_the_kinds(http: httpx.Client, admin: dict[str, str]) -> None:
-    res = http.post("/api/jobs", json={"kind": "train", "params": {}}, headers=admin)
+    res = http.post("/api/jobs", json={"kind": "teleport", "params": {}}, headers=admin)
     assert res.status_code == 422
     assert VN in fields(res)["body.kind"]
 

@@ -1,0 +1,1 @@
+"""The policy registry: trained policies, their checkpoints and evaluations."""

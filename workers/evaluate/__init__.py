@@ -1,0 +1,1 @@
+"""Evaluating policies in simulation: rollouts on held-out seeds, statistics, baselines."""
