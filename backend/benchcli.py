@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -24,6 +25,25 @@ def bench_fleet(
     from sim_fleet.bench import run_fleet_benchmark
 
     typer.echo(json.dumps(run_fleet_benchmark(robots, seconds, task, control_hz=control_hz)))
+
+
+@bench_app.command("pilot")
+def bench_pilot(
+    robots: Annotated[int, typer.Option(help="deployed robots, all driven by one runner")] = 10,
+    seconds: Annotated[float, typer.Option(help="measured wall seconds")] = 20.0,
+    policy: Annotated[
+        Path | None,
+        typer.Option(help="policy folder to run (default: the scripted expert)", exists=True),
+    ] = None,
+    task: Annotated[str, typer.Option(help="task every robot runs")] = "pick_place",
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """A private Redis and shard, N robots deployed, one policy runner driving them."""
+    from sim_fleet.pilot.bench import run_pilot_benchmark
+
+    typer.echo(json.dumps(run_pilot_benchmark(robots, seconds, policy, task)))
 
 
 @bench_app.command("vn")

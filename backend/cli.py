@@ -14,6 +14,7 @@ import typer
 from backend.benchcli import bench_app
 from backend.config import Settings
 from backend.experimentcli import experiment_app
+from backend.pilotcli import pilot_command
 from backend.preflight import PreflightError, check_database, check_port, check_redis, load_settings
 from backend.traincli import train_command
 
@@ -25,6 +26,7 @@ app.add_typer(user_app, name="user")
 app.add_typer(bench_app, name="bench")
 app.add_typer(experiment_app, name="experiment")
 app.command("train")(train_command)
+app.command("pilot")(pilot_command)
 
 
 def _fail(exc: PreflightError) -> None:

@@ -97,6 +97,9 @@ class Settings(BaseSettings):
     )
     fleet_robots: int = Field(default=10, ge=0, le=1000, description="robots per fleet shard")
     fleet_shards: int = Field(default=1, ge=0, le=64)
+    pilot_runners: int = Field(
+        default=1, ge=0, le=16, description="policy runners (dfactory pilot) dfactory up starts"
+    )
     worker_concurrency: int = Field(default=1, ge=1, le=64)
     session_ttl_s: int = Field(default=7 * 24 * 3600, ge=60)
     login_attempts_per_minute: int = Field(

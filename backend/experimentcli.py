@@ -10,6 +10,8 @@ from typing import Annotated
 
 import typer
 
+from backend.traincli import CONFIG_HELP, parse_overrides
+
 experiment_app = typer.Typer(
     help="Learning experiments; each prints one JSON object.", no_args_is_help=True
 )
@@ -33,12 +35,16 @@ def experiment_bc(
     work_dir: Annotated[
         Path | None, typer.Option(help="keep the episodes, dataset and policy here")
     ] = None,
+    config: Annotated[list[str] | None, typer.Option("--set", help=CONFIG_HELP)] = None,
     json_output: Annotated[
         bool, typer.Option("--json", help="print JSON (the only format)")
     ] = True,
 ) -> None:
     """Record demonstrations with bot tutors, build the dataset, train, evaluate."""
     from workers.evaluate.experiment import run_bc_experiment
+    from workers.train.configuration import ConfigError
+
+    overrides = parse_overrides(config or [])
 
     def log(message: str) -> None:
         typer.echo(message, err=True)
@@ -46,19 +52,70 @@ def experiment_bc(
     with tempfile.TemporaryDirectory(prefix="dfactory-experiment-") as tmp:
         root = work_dir or Path(tmp)
         root.mkdir(parents=True, exist_ok=True)
-        summary = run_bc_experiment(
-            root,
-            task=task,
-            demos=demos,
-            dataset=dataset,
-            selection=selection,
-            head=head,
-            objective=objective,
-            steps=steps,
-            eval_episodes=eval_episodes,
+        try:
+            summary = run_bc_experiment(
+                root,
+                task=task,
+                demos=demos,
+                dataset=dataset,
+                selection=selection,
+                head=head,
+                objective=objective,
+                steps=steps,
+                eval_episodes=eval_episodes,
+                robots=robots,
+                device=device,
+                seed=seed,
+                overrides=overrides,
+                log=log,
+            )
+        except ConfigError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--set") from exc
+    typer.echo(json.dumps(summary))
+
+
+@experiment_app.command("needs-help")
+def experiment_needs_help(
+    task: Annotated[
+        list[str] | None, typer.Option(help="task to roll out (repeat for several)")
+    ] = None,
+    baseline: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="labelled source (repeat): expert, expert_<fault>, random; all by default"
+        ),
+    ] = None,
+    policy: Annotated[
+        Path | None, typer.Option(help="a trained policy folder to measure as well")
+    ] = None,
+    episodes: Annotated[int, typer.Option(min=1, help="held-out seeds per source and task")] = 20,
+    robots: Annotated[int, typer.Option(min=1, help="robots simulated at once")] = 10,
+    uncertainty_threshold: Annotated[
+        float, typer.Option(min=0.0, help="policy_unsure threshold on the chunk spread")
+    ] = 0.25,
+    device: Annotated[str, typer.Option(help="cpu or cuda, for --policy")] = "cpu",
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Recall and false alarms of each needs-help detector on labelled rollouts."""
+    import torch
+
+    from sim_fleet.tasks.needs_help import HelpConfig
+    from workers.evaluate.help_experiment import BASELINES, run_needs_help_experiment
+
+    torch.set_num_threads(1)
+    try:
+        summary = run_needs_help_experiment(
+            tasks=task or ["pick_place"],
+            baselines=baseline or ([] if policy else list(BASELINES)),
+            policy_path=policy,
+            episodes=episodes,
             robots=robots,
+            config=HelpConfig(uncertainty_threshold=uncertainty_threshold),
             device=device,
-            seed=seed,
-            log=log,
+            log=lambda message: typer.echo(message, err=True),
         )
+    except (ValueError, KeyError) as exc:
+        raise typer.BadParameter(str(exc)) from exc
     typer.echo(json.dumps(summary))

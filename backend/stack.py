@@ -1,7 +1,8 @@
 """``dfactory up``: the whole stack on one machine, supervised.
 
 Starts an embedded Redis (unless ``DFACTORY_REDIS_URL`` is set), migrates, seeds, then runs
-the API, one Celery worker, the fleet shards and one 3D viewer as child processes, each in
+the API, one Celery worker, the fleet shards, the policy runners (``DFACTORY_PILOT_RUNNERS``)
+and one 3D viewer as child processes, each in
 its own process group so stopping the stack leaves no orphan.
 
 A child that dies after start-up is restarted, the others keep running: its process group is
@@ -214,6 +215,8 @@ def run_stack(settings: Settings, *, health_timeout_s: float = 90.0) -> int:
                 _dfactory("fleet", "--robots", str(settings.fleet_robots), "--shard", str(shard)),
                 env,
             )
+        for runner in range(settings.pilot_runners):
+            stack.spawn(f"policy runner {runner}", _dfactory("pilot"), env)
         # Any free port: the API finds the viewer through its Redis registry entry.
         stack.spawn("viewer", _dfactory("viewer", "--port", "0"), env)
         url = f"http://{settings.host}:{settings.port}"

@@ -34,6 +34,12 @@ last detection (≤ 0.1 s old).
 
 Episode files are finished (fsync, rename) on a background thread so the disk never stalls
 the clock; ``episode_finished`` is emitted once the file is durable.
+
+A robot in ``policy`` mode (``load_policy``, sent by a deploy) runs its episodes by itself:
+each starts in state ``hold`` until the policy runner's first command (then ``policy``),
+ends on detected success or when its driven time passes the task's budget (a failure), and
+the next one starts at once on a new layout. A policy robot whose runner has gone silent for
+`PILOT_SILENCE_S` holds where it is; time held does not count against the budget.
 """
 
 from __future__ import annotations
@@ -56,6 +62,7 @@ import numpy as np
 import orjson
 import redis
 
+from backend.bots.pilot import TIME_LIMIT_FACTOR
 from sim_fleet import bus
 from sim_fleet.cameras import CameraRequestError, CameraRig, parse_request
 from sim_fleet.collector import freeze_long_lived
@@ -74,6 +81,7 @@ from sim_fleet.robot.commands import (
     unit_quaternions,
 )
 from sim_fleet.tasks.base import TaskProgress
+from sim_fleet.tasks.needs_help import HelpConfig, HelpDetector
 from sim_fleet.tasks.registry import UnknownTaskError, get_task
 from sim_fleet.world import World
 
@@ -100,6 +108,8 @@ PENDING_EVENT_SUFFIX = ".event.json"
 # Command sequence numbers the shard takes (the API bounds them lower, to 2^53).
 MAX_SEQ = 2**63
 OUTCOMES = ("success", "failure", "discard")
+# A policy robot whose runner sent nothing for this long holds where it is [s].
+PILOT_SILENCE_S = 0.5
 
 
 @dataclass
@@ -114,6 +124,12 @@ class RobotSlot:
     session: str | None = None
     tutor_id: int | None = None
     mode: str = "teleop"
+    # The deployed policy (mode "policy"): its id and version, recorded with each episode.
+    policy_id: str | None = None
+    policy_version: str | None = None
+    # Sim time the policy drove the current episode in [s] (held time excluded).
+    driven_s: float = 0.0
+    last_command_tick: int = -1
     episode_id: str | None = None
     recorder: RemoteEpisode | None = None
     progress: TaskProgress | None = None
@@ -129,6 +145,10 @@ class RobotSlot:
     fresh_command: bool = False
     # Publishes owed towards STATE_MIN_HZ; one is due when it reaches 1.
     state_credit: float = 0.0
+    # Needs-help detection of a policy episode: (episode id, its detector).
+    help: tuple[str, HelpDetector] | None = None
+    # The uncertainty the policy runner sent with its latest command (None: not sent).
+    policy_uncertainty: float | None = None
 
     @property
     def channel(self) -> bytes:
@@ -236,6 +256,8 @@ class Shard:
         self.stop_requested = False
         # How long a finished episode's event is retried before it waits for a restart [s].
         self.emit_retry_s = 60.0
+        # Thresholds of the needs-help detectors run for policy robots.
+        self.help_config = HelpConfig()
         self._redis_warned_at = -float("inf")
         # Since the last heartbeat: how late ticks started and how long into a tick the
         # states went out, in [ms] (the shard's share of a tutor's latency).
@@ -352,6 +374,7 @@ class Shard:
         if frame_tick:
             finite = self.world.finite()
             self._update_progress(finite)
+            self._run_policy_episodes()
         t3b = clock()
         if self.tick % self.control_sweep_every == 0:
             self._control_hinted.clear()
@@ -420,6 +443,8 @@ class Shard:
         slot.last_seq = seq
         slot.last_client_t = t_client
         slot.fresh_command = True
+        slot.last_command_tick = self.tick
+        slot.policy_uncertainty = _uncertainty(payload)
         t_api = payload.get("t_api")
         if isinstance(t_api, float):
             self._command_age_ms.append((arrived_s - t_api) * 1000.0)
@@ -578,8 +603,10 @@ class Shard:
             slot.mode = body.get("mode", "teleop")
             self._reset(slot, task, seed)
         elif kind == "release":
-            self._end_if_recording(slot, "failure", "released")
+            self._end_if_recording(slot, "failure", body.get("reason") or "released")
             slot.session, slot.tutor_id = None, None
+            if slot.mode == "policy":  # undeployed: back to the tutors
+                slot.mode, slot.policy_id, slot.policy_version = "teleop", None, None
             self._reset(slot, slot.task, self._new_seed())
         elif kind == "start_episode":
             if slot.session is None or body.get("session") != slot.session:
@@ -622,7 +649,7 @@ class Shard:
             else:
                 self.cameras.disable(slot.index)
         elif kind == "load_policy":
-            slot.mode = "policy"
+            self._load_policy(slot, body)
         # The registry shows the change now, not at the next heartbeat.
         writes = self._writes if self._writes is not None else self.client
         writes.hset(bus.ROBOTS_KEY, slot.robot_id, self._registry_entry(slot))
@@ -632,6 +659,61 @@ class Shard:
     @staticmethod
     def _new_seed() -> int:
         return int.from_bytes(os.urandom(4), "little")
+
+    def _load_policy(self, slot: RobotSlot, body: dict[str, Any]) -> None:
+        """Hand the robot to a deployed policy: its first policy episode starts now.
+
+        Body: ``policy_id``, ``version``, ``task``, ``session`` (the deployment's, which the
+        runner's commands carry). Refused (ValueError) for a robot a tutor holds or in fault.
+        """
+        session, policy_id = body.get("session"), body.get("policy_id")
+        if not isinstance(session, str) or not session:
+            raise ValueError("load_policy: expected the deployment's session")
+        if not isinstance(policy_id, str) or not policy_id:
+            raise ValueError("load_policy: expected a policy_id")
+        if slot.session is not None and slot.mode != "policy":
+            raise ValueError("load_policy on a robot a tutor holds; release it first")
+        if slot.state == "fault":
+            raise ValueError("load_policy on a robot in fault; reset it first")
+        task, seed = _layout(body.get("task", slot.task), self._new_seed())
+        if task is None:
+            raise ValueError("load_policy: expected a task")
+        self._end_if_recording(slot, "failure", "policy loaded")
+        slot.session, slot.tutor_id, slot.mode = session, None, "policy"
+        slot.policy_id, slot.policy_version = policy_id, str(body.get("version") or "")
+        self._reset(slot, task, seed)
+        self._start_episode(slot, uuid.uuid4().hex)
+
+    def _run_policy_episodes(self) -> None:
+        """On a frame tick: the policy robots' episode loop (see the module docstring)."""
+        frame_s = self.record_every * self.period_s
+        silence_ticks = PILOT_SILENCE_S / self.period_s
+        for slot in self.slots:
+            if slot.mode != "policy" or slot.session is None or slot.task is None:
+                continue
+            if slot.recorder is None:
+                if slot.state == "idle":  # after a reset (fault, diverged physics, stop)
+                    self._start_episode(slot, uuid.uuid4().hex)
+                continue
+            if slot.state == "policy":
+                slot.driven_s += frame_s
+                if self.tick - slot.last_command_tick > silence_ticks:
+                    frame = self.world.frame(slot.index)
+                    self.world.apply_command(
+                        slot.index, RobotCommand(pos=frame.ee_pos, quat=frame.ee_quat)
+                    )
+                    slot.state = "hold"
+            progress = slot.progress
+            if progress is not None and progress.success:
+                outcome, reason = "success", "success"
+            elif slot.driven_s >= policy_budget_s(slot.task):
+                outcome, reason = "failure", "time budget"
+            else:
+                continue
+            self._finish_episode(slot, outcome, reason=reason)
+            self._reset(slot, slot.task, self._new_seed())
+            self._start_episode(slot, uuid.uuid4().hex)
+            self.client.hset(bus.ROBOTS_KEY, slot.robot_id, self._registry_entry(slot))
 
     # ------------------------------------------------------------------ episodes
 
@@ -667,6 +749,7 @@ class Shard:
             "session": slot.session or "",
             "model_version": MODEL_VERSION,
             "code_version": _code_version(),
+            **self._policy_fields(slot),
         }
         # The file is created by the recorder process, as are all its writes.
         slot.recorder = self._recorder.open(episode_id, metadata, started_at)
@@ -678,7 +761,9 @@ class Shard:
         slot.last_seq = -1
         if slot.index in self.cameras.requests:
             self.cameras.requests[slot.index].next_due_s = 0.0  # sim time restarts at reset
-        slot.state = "policy" if slot.mode == "policy" else "teleop"
+        # A policy episode holds until its runner's first command.
+        slot.state = "hold" if slot.mode == "policy" else "teleop"
+        slot.driven_s, slot.last_command_tick = 0.0, self.tick
         slot.recorder.write_event(0.0, "mode", {"mode": slot.mode, "state": slot.state})
         self._emit(
             "episode_started",
@@ -690,7 +775,15 @@ class Shard:
             mode=slot.mode,
             seed=slot.seed,
             started_at=started_at.timestamp(),
+            **self._policy_fields(slot),
         )
+
+    @staticmethod
+    def _policy_fields(slot: RobotSlot) -> dict[str, str]:
+        """``policy_id`` and ``policy_version`` of a policy episode; nothing otherwise."""
+        if slot.mode != "policy" or slot.policy_id is None:
+            return {}
+        return {"policy_id": slot.policy_id, "policy_version": slot.policy_version or ""}
 
     def _end_if_recording(self, slot: RobotSlot, outcome: str, reason: str) -> None:
         if slot.recorder is not None:
@@ -711,6 +804,7 @@ class Shard:
             "tutor_id": slot.tutor_id,
             "session": slot.session,
             "mode": slot.mode,
+            **self._policy_fields(slot),
             "outcome": outcome,
             "reason": reason,
             "success_detected": success_detected,
@@ -807,6 +901,32 @@ class Shard:
                 slot.recorder.write_event(
                     frame.t_s, "subtask", {"name": name, "source": "sim", "t_s": frame.t_s}
                 )
+            if slot.state == "policy":  # the policy drives (not held, not taken over)
+                self._detect_help(slot, frame)
+
+    def _detect_help(self, slot: RobotSlot, frame: RobotFrame) -> None:
+        """Feed a policy robot's needs-help detector; its one alarm per episode goes out as
+        ``needs_help`` on ``fleet:events`` (`sim_fleet.tasks.needs_help`)."""
+        progress, episode_id = slot.progress, slot.episode_id
+        assert progress is not None and episode_id is not None
+        if slot.help is None or slot.help[0] != episode_id:
+            detector = HelpDetector(
+                progress.task, self.world.object_names, self.help_config, self.world.config
+            )
+            slot.help = (episode_id, detector)
+        alarm = slot.help[1].update(frame, progress, slot.policy_uncertainty)
+        if alarm is not None:
+            self._emit(
+                "needs_help",
+                robot_id=slot.robot_id,
+                episode_id=episode_id,
+                task=slot.task,
+                reason=alarm.reason,
+                detail=alarm.detail,
+                urgency=alarm.urgency,
+                t_s=alarm.t_s,
+                at=time.time(),
+            )
 
     # ------------------------------------------------------------------ outputs
 
@@ -976,6 +1096,7 @@ class Shard:
             episode_id=slot.episode_id,
             mode=slot.mode,
             pid=os.getpid(),
+            **self._policy_fields(slot),
         )
 
     def _emit(self, kind: str, **fields: Any) -> None:
@@ -989,6 +1110,12 @@ class Shard:
             maxlen=bus.EVENTS_MAXLEN,
             approximate=True,
         )
+
+
+def policy_budget_s(task: str) -> float:
+    """How long the policy may drive one episode of ``task`` in [s]: what a bot tutor allows
+    an operator of average pace (the evaluation rollout's budget too)."""
+    return TIME_LIMIT_FACTOR * get_task(task).nominal_duration_s + 5.0
 
 
 def _layout(task: Any, seed: Any) -> tuple[str | None, int]:
@@ -1024,6 +1151,14 @@ def write_pending_event(path: Path, event: dict[str, Any]) -> Path:
     os.replace(tmp, pending)
     fsync_directory(pending.parent)
     return pending
+
+
+def _uncertainty(payload: dict[str, Any]) -> float | None:
+    """A policy command's ``uncertainty`` (the spread of its chunk), if a finite number."""
+    value = payload.get("uncertainty")
+    if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
+        return float(value)
+    return None
 
 
 def _seq_and_client_time(payload: dict[str, Any]) -> tuple[int, float]:

@@ -116,6 +116,9 @@ def record_demonstration(
             trace.append(frame.t_s, frame.ee_pos, frame.gripper)
             command = action.command
             payload = {"kind": "target", "pos": command.pos, "quat": command.quat}
+            if command.gripper is not None:
+                # The gripper command is what a policy learns to send (not the opening).
+                payload["gripper"] = command.gripper
             recorder.write_command(frame.t_s, tick, metadata["session"], frame.t_s, payload)
             for name in progress.update(frame):
                 recorder.write_event(

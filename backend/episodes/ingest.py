@@ -123,6 +123,9 @@ def apply_event(db: Session, storage_dir: Path, kind: str, body: dict[str, Any])
     episode.tutor_id = int(tutor) if tutor not in (None, "") else None
     episode.mode = str(body.get("mode") or meta.get("mode") or "teleop")
     episode.session_id = body.get("session") or meta.get("session") or None
+    episode.policy_id = str(body.get("policy_id") or meta.get("policy_id") or "")[:36] or None
+    version = body.get("policy_version") or meta.get("policy_version") or ""
+    episode.policy_version = str(version)[:64] if episode.policy_id else None
     seed = _seed(body)
     if kind == "episode_started":
         if episode.status == EpisodeStatus.recording:

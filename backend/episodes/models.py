@@ -53,6 +53,10 @@ class Episode(Base):
     trim_start_s: Mapped[float | None] = mapped_column(Float, nullable=True)
     trim_end_s: Mapped[float | None] = mapped_column(Float, nullable=True)
     session_id: Mapped[str | None] = mapped_column(String(36), nullable=True, index=True)
+    # A policy episode's policy (by id; policies are retired, never deleted) and the
+    # version of its checkpoint that ran.
+    policy_id: Mapped[str | None] = mapped_column(String(36), nullable=True, index=True)
+    policy_version: Mapped[str | None] = mapped_column(String(64), nullable=True)
 
 
 class SubtaskMarker(Base):

@@ -39,6 +39,9 @@ def list_episodes(
     robot_id: str | None = None,
     outcome: Literal["success", "failure", "discard"] | None = None,
     mode: Literal["teleop", "policy", "supervised"] | None = None,
+    policy_id: Annotated[
+        str | None, Query(min_length=1, max_length=36, description="policy episodes of it")
+    ] = None,
     status: Literal["recording", "finished", "recovered", "failed", "discarded"] | None = None,
     started_after: Annotated[IsoDatetime | None, Query(description="ISO 8601")] = None,
     started_before: Annotated[IsoDatetime | None, Query(description="ISO 8601")] = None,
@@ -62,6 +65,7 @@ def list_episodes(
             robot_id=robot_id,
             outcome=outcome,
             mode=mode,
+            policy_id=policy_id,
             status=status,
             started_after=started_after,
             started_before=started_before,

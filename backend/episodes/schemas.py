@@ -23,6 +23,8 @@ class EpisodePublic(ReadSchema):
     task: str
     tutor_id: int | None
     mode: str
+    policy_id: str | None = None
+    policy_version: str | None = None
     status: str
     outcome: str | None
     seed: int

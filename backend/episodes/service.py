@@ -26,6 +26,7 @@ class EpisodeFilter:
     robot_id: str | None = None
     outcome: str | None = None
     mode: str | None = None
+    policy_id: str | None = None
     status: str | None = None
     started_after: dt.datetime | None = None
     started_before: dt.datetime | None = None
@@ -45,6 +46,8 @@ def filter_episodes(query: AnySelect, f: EpisodeFilter) -> AnySelect:
         query = query.where(Episode.outcome == f.outcome)
     if f.mode is not None:
         query = query.where(Episode.mode == f.mode)
+    if f.policy_id is not None:
+        query = query.where(Episode.policy_id == f.policy_id)
     if f.status is not None:
         query = query.where(Episode.status == f.status)
     if f.started_after is not None:
@@ -73,6 +76,8 @@ def to_public(episode: Episode, task: str, markers: list[SubtaskMarker]) -> Epis
         task=task,
         tutor_id=episode.tutor_id,
         mode=episode.mode,
+        policy_id=episode.policy_id,
+        policy_version=episode.policy_version,
         status=episode.status,
         outcome=episode.outcome,
         seed=episode.seed,

@@ -1,7 +1,8 @@
 """Policy endpoints: the registry of trained policies, their evaluations and checkpoints.
 
-Supervisors and admins read policies, evaluations and download checkpoints; admins retire
-a policy and upload one trained elsewhere (``dfactory train --url``). Training itself is
+Supervisors and admins read policies, evaluations and download checkpoints, deploy a policy
+on robots and undeploy it (`backend.policies.deploy`); admins retire a policy and upload one
+trained elsewhere (``dfactory train --url``). Training itself is
 the ``train`` job (``POST /api/jobs``).
 """
 
@@ -15,11 +16,11 @@ from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from backend.auth.dependencies import AdminOnly, SupervisorOnly
-from backend.dependencies import CommitOnReturnRoute, SessionDep, SettingsDep
+from backend.dependencies import CommitOnReturnRoute, RedisDep, SessionDep, SettingsDep
 from backend.kit.errors import ContentTooLarge
 from backend.kit.pagination import PageParams, page_params
+from backend.policies import deploy, service
 from backend.policies import schemas as s
-from backend.policies import service
 from backend.policies.models import PolicyStatus
 
 router = APIRouter(prefix="/api", tags=["policies"], route_class=CommitOnReturnRoute)
@@ -146,3 +147,47 @@ async def upload_policy(
             user=principal.user,
         )
         return await run_in_threadpool(service.policy_detail, db, policy)
+
+
+@router.post(
+    "/deployments/undeploy",
+    response_model=s.UndeployResult,
+    responses={409: {"description": "a robot that is not deployed"}},
+)
+def undeploy_policy(
+    body: s.UndeployRequest, _: SupervisorOnly, redis_client: RedisDep
+) -> s.UndeployResult:
+    """Give deployed robots back to the tutors: the policy episode in progress ends (a
+    failure, "undeployed") and each robot is idle for the queue again."""
+    return deploy.undeploy(redis_client, body)
+
+
+@router.post(
+    "/policies/{policy_id}/deploy",
+    response_model=s.DeployResult,
+    responses={
+        409: {"description": "retired policy, a robot that is not free, too few free robots"},
+        422: {"description": "a task the policy was not trained on"},
+    },
+)
+def deploy_policy(
+    policy_id: str,
+    body: s.DeployRequest,
+    _: SupervisorOnly,
+    db: SessionDep,
+    redis_client: RedisDep,
+    settings: SettingsDep,
+) -> s.DeployResult:
+    """Run the policy on robots (by id, or ``count`` idle ones): each is switched to policy
+    mode, records policy episodes one after another and is driven by a policy runner
+    (``dfactory pilot``). Only idle robots that no tutor holds can be deployed on."""
+    policy = service.get_policy(db, policy_id)
+    return deploy.deploy(
+        db, redis_client, settings.storage_dir, policy, body, settings.heartbeat_timeout_s
+    )
+
+
+@router.get("/deployments", response_model=s.DeploymentsPublic)
+def list_deployments(_: SupervisorOnly, redis_client: RedisDep) -> s.DeploymentsPublic:
+    """Deployed robots with their policy and runner, and each runner's inference stats."""
+    return deploy.list_deployments(redis_client)

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import ConfigDict, Field
+from pydantic import ConfigDict, Field, model_validator
 
 from backend.kit.schemas import ReadSchema, WriteSchema
 from backend.policies.models import PolicyStatus
@@ -87,3 +87,66 @@ class PolicyUpload(WriteSchema):
     name: str | None = Field(default=None, min_length=1, max_length=128)
     dataset_id: str | None = Field(default=None, min_length=1, max_length=36)
     reward_artifact_id: str | None = Field(default=None, min_length=1, max_length=36)
+
+
+RobotId = Annotated[str, Field(min_length=1, max_length=32, description="e.g. s00-r003")]
+
+
+class DeployRequest(WriteSchema):
+    """``POST /api/policies/{id}/deploy``: robots by id, or a count of idle robots."""
+
+    robots: list[RobotId] | None = Field(
+        default=None, min_length=1, max_length=1000, description="robot ids"
+    )
+    count: int | None = Field(default=None, ge=1, le=1000, description="how many idle robots")
+    task: str | None = Field(
+        default=None, min_length=1, max_length=64, description="default: the policy's task"
+    )
+
+    @model_validator(mode="after")
+    def _one_of(self) -> DeployRequest:
+        if (self.robots is None) == (self.count is None):
+            raise ValueError("give either robots (a list of ids) or count, not both")
+        return self
+
+
+class UndeployRequest(WriteSchema):
+    """``POST /api/deployments/undeploy``: the robots to give back to the tutors."""
+
+    robots: list[RobotId] = Field(min_length=1, max_length=1000, description="robot ids")
+
+
+class DeployResult(ReadSchema):
+    policy_id: str
+    version: str = Field(description="digest of the checkpoint's files")
+    task: str
+    robots: list[str]
+
+
+class UndeployResult(ReadSchema):
+    robots: list[str]
+
+
+class DeploymentPublic(ReadSchema):
+    robot_id: str
+    policy_id: str
+    version: str
+    task: str
+    runner: str | None = Field(description="the policy runner driving it; null: none (holds)")
+    lease_s: float | None = Field(description="seconds left on the runner's lease")
+    deployed_at: dt.datetime
+
+
+class PilotPublic(ReadSchema):
+    runner: str
+    online: bool
+    robots: int
+    heartbeat_age_s: float
+    stats: dict[str, float] = Field(
+        description="inference_ms_p50/p99, batch_robots_mean, staleness_ms_p50/p99, cpu_cores…"
+    )
+
+
+class DeploymentsPublic(ReadSchema):
+    items: list[DeploymentPublic]
+    pilots: list[PilotPublic]

@@ -2,7 +2,9 @@
 
 Only one replica matches at a time (a short Redis lock held under a random owner token), so
 two tutors never get one robot; should a pass outlive its lock, the database's unique index
-on a robot's active session refuses the second assignment.
+on a robot's active session refuses the second assignment. A robot with a policy deployed
+on it (``fleet:deployments``) is never handed to a tutor, even while its shard has not yet
+applied the deploy (`Matcher._withdraw_deployed`).
 It runs when woken: a tutor joined or left, an admin changed a robot, or a shard announced a
 robot free (``fleet:robot-free``, relayed by the API's hub), so an assignment reaches the
 tutor within milliseconds of a robot becoming free. It also runs every ``PERIOD_S`` for
@@ -28,6 +30,7 @@ from backend.episodes.models import Episode, EpisodeStatus
 from backend.queue import service, signals
 from backend.queue.models import TeleopSession
 from sim_fleet import bus
+from sim_fleet.pilot import deployments
 
 log = logging.getLogger("dfactory.queue")
 LOCK_KEY = "queue:matcher-lock"
@@ -124,6 +127,30 @@ class Matcher:
             )
         return due
 
+    def _withdraw_deployed(
+        self, db: Session, made: list[service.Assignment]
+    ) -> list[service.Assignment]:
+        """The assignments whose robot is still not deployed, now that they are committed.
+
+        A deploy that read the sessions before this pass committed may have taken one of
+        these robots since the pass read ``fleet:deployments``. The deploy checks the
+        sessions again after writing its entries, and this pass checks the entries after
+        committing: whichever comes second sees the other, so a robot never goes to both.
+        """
+        if not made:
+            return made
+        taken = self.client.hmget(  # type: ignore[union-attr]
+            deployments.DEPLOYMENTS_KEY, [a.robot_id for a in made]
+        )
+        kept = [a for a, raw in zip(made, taken, strict=True) if raw is None]
+        if len(kept) < len(made):
+            for a, raw in zip(made, taken, strict=True):
+                if raw is not None:
+                    log.warning("robot %s was deployed meanwhile; the tutor waits", a.robot_id)
+                    service.withdraw(db, a.session_id, "robot deployed")
+            db.commit()
+        return kept
+
     def run_once(self) -> int:
         """One matching pass; returns the number of assignments made."""
         # Our own token, so the release below cannot delete a lock another replica took
@@ -133,14 +160,21 @@ class Matcher:
             return 0
         try:
             registry = bus.decode_registry(self.client.hgetall(bus.ROBOTS_KEY))
+            deployed = {
+                k.decode() if isinstance(k, bytes) else str(k)
+                for k in self.client.hkeys(deployments.DEPLOYMENTS_KEY)  # type: ignore[union-attr]
+            }
             with self.session_factory() as db:
                 expired = service.expire_disconnected(db, self.settings.queue_grace_s)
                 recording = _recording_sessions(db, [s.id for s in expired])
-                made = service.match(db, registry, time.time(), self.settings.heartbeat_timeout_s)
+                made = service.match(
+                    db, registry, time.time(), self.settings.heartbeat_timeout_s, deployed
+                )
                 lost = service.lost_assignments(
                     db, registry, time.time(), self.settings.heartbeat_timeout_s, RESUME_SETTLE_S
                 )
                 db.commit()
+                made = self._withdraw_deployed(db, made)
             resumed = self._due_for_resume(lost)
             for session in expired:
                 signals.send_control(

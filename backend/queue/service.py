@@ -1,14 +1,16 @@
 """Queue rules: joining, leaving, positions, and the FIFO matcher's assignment step.
 
-A robot is free when the registry shows it online and idle, it is not in maintenance and no
-active teleop session holds it. Waiting tutors are served first come, first served; each
-takes the first free robot that can run one of its tasks.
+A robot is free when the registry shows it online and idle, it is not in maintenance, no
+active teleop session holds it and no policy is deployed on it (``fleet:deployments``).
+Waiting tutors are served first come, first served; each takes the first free robot that
+can run one of its tasks.
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import uuid
+from collections.abc import Collection
 from dataclasses import dataclass
 
 from sqlalchemy import func, select
@@ -81,6 +83,19 @@ def end_session(db: Session, session: TeleopSession, reason: str) -> None:
     entry = db.scalar(select(QueueEntry).where(QueueEntry.session_id == session.id))
     if entry is not None and entry.status == QueueStatus.assigned:
         entry.status, entry.ended_at = QueueStatus.left, utcnow()
+    db.flush()
+
+
+def withdraw(db: Session, session_id: str, reason: str) -> None:
+    """Take back an assignment whose robot was deployed meanwhile, before the tutor heard of
+    it: the session ends with ``reason`` and the tutor waits again at the same place."""
+    session = db.get(TeleopSession, session_id)
+    if session is None or session.status != SessionStatus.active:
+        return
+    session.status, session.ended_at, session.end_reason = SessionStatus.ended, utcnow(), reason
+    entry = db.scalar(select(QueueEntry).where(QueueEntry.session_id == session_id))
+    if entry is not None and entry.status == QueueStatus.assigned:
+        entry.status, entry.assigned_at, entry.session_id = QueueStatus.waiting, None, None
     db.flush()
 
 
@@ -182,9 +197,17 @@ def expire_disconnected(db: Session, grace_s: float) -> list[TeleopSession]:
 
 
 def match(
-    db: Session, registry: list[RegistryEntry], now_s: float, timeout_s: float
+    db: Session,
+    registry: list[RegistryEntry],
+    now_s: float,
+    timeout_s: float,
+    deployed: Collection[str] = (),
 ) -> list[Assignment]:
-    """Assign waiting tutors to free robots, first come first served."""
+    """Assign waiting tutors to free robots, first come first served.
+
+    ``deployed``: the robots of ``fleet:deployments``, which belong to their policy even
+    before their shard has applied the deploy (their registry entry still says idle).
+    """
     waiting = waiting_entries(db)
     if not waiting:
         return []
@@ -199,7 +222,10 @@ def match(
         for e in registry
         if e.online(now_s, timeout_s)
         and e.state == "idle"
+        # A deployed robot belongs to its policy until it is undeployed.
+        and e.extra.get("mode", "teleop") != "policy"
         and e.robot_id not in busy
+        and e.robot_id not in deployed
         and not (robots.get(e.robot_id) and robots[e.robot_id].maintenance)
     ]
     tasks = {t.name: t for t in db.scalars(select(Task).order_by(Task.name))}

@@ -166,6 +166,9 @@ ROLES: dict[tuple[str, str], frozenset[Role]] = {
     ("GET", "/api/policies/{policy_id}/evaluations"): SUPERVISORS,
     ("GET", "/api/policies/{policy_id}/download"): SUPERVISORS,
     ("POST", "/api/policies/{policy_id}/retire"): ADMINS,
+    ("POST", "/api/policies/{policy_id}/deploy"): SUPERVISORS,
+    ("POST", "/api/deployments/undeploy"): SUPERVISORS,
+    ("GET", "/api/deployments"): SUPERVISORS,
     # The 3D view: the robot's own tutor drives, supervisors and admins watch.
     ("GET", "/api/viewer/{robot_id}"): VIEWERS,
     ("GET", "/viewer/{robot_id}/"): VIEWERS,

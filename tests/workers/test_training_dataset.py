@@ -26,6 +26,7 @@ from tests.services import ApiServer
 from tests.workers.rewards_support import post, quality, submit_job
 from workers.datasets.frame_labels import EpisodeRewards, RewardTracks
 from workers.datasets.stats import column_block, column_stats
+from workers.datasets.training_arrays import commanded_gripper
 from workers.datasets.training_view import load_training_frames
 from workers.datasets.vn_job import run_vn_job
 from workers.rewards.job import run_reward_job
@@ -126,6 +127,15 @@ def test_dataset_frames_carry_objects_subtasks_and_the_reward_track(
             recorded.object_quat[picked][:, order].reshape(-1, 16),
         )
         np.testing.assert_array_equal(rows["task_index"].to_numpy(), 0)
+        # The gripper action is the command the bot sent (0 while it holds the object, where
+        # the fingers stall open at the object's width), not the opening.
+        commanded = commanded_gripper(recorded)
+        assert commanded is not None
+        action_gripper = _column(rows, "action.gripper")
+        np.testing.assert_array_equal(action_gripper, commanded[picked].astype(np.float32))
+        holding = action_gripper[:, 1] == 0.0
+        assert holding.any()
+        assert (_column(rows, "observation.gripper")[holding, 1] > 0.1).any()
         # Subtasks: the labeler's correction wins; elsewhere the bot tutor's presses.
         subtask = rows["subtask_index"].to_numpy()
         assert np.all(np.diff(subtask) >= 0)

@@ -4,11 +4,19 @@ Given the source frame indices k_0 <= k_1 <= ... <= k_{N-1} that frame selection
 output frame j observes the robot at source frame k_j, and its action is what was commanded
 from there up to the next selected frame k_{j+1} (the last output frame holds still):
 
-    absolute action  target pose at k_j (position, orientation) and the gripper at k_{j+1}
+    absolute action  target pose at k_j (position, orientation) and the gripper command at
+                     k_j: the opening last commanded (`commanded_gripper`), or, for an
+                     episode whose commands carry no gripper, the opening measured at k_{j+1}
     delta action     the per-frame commanded deltas of frames k_j .. k_{j+1} - 1 summed:
                      positions and gripper as sums of per-frame differences, orientations as
                      the composition of the per-frame relative rotations (a rotation vector
                      in the hand's frame), so deltas of skipped frames are never lost.
+
+The gripper command is not the opening the gripper reaches: free fingers settle at
+1.2 c - 0.2 for a command c (the servo squeezes past closed, `World._gripper_ctrl`), and on
+an object they stall at its width while the command is 0. A policy trained on openings and
+executed as commands therefore closes its gripper step by step in free space and barely
+squeezes what it holds, so the command is what the action records.
 
 Pure numpy; arrays are float32 as stored, arm-major (left then right) when flattened.
 """
@@ -88,6 +96,7 @@ class EpisodeArrays:
     target_quat: F32
     object_pos: F32
     object_quat: F32
+    gripper_command: F32 | None = None
 
     @classmethod
     def of(
@@ -99,16 +108,46 @@ class EpisodeArrays:
         """The arrays of `episode`'s frames in `window`; `objects` picks and orders the
         object rows (indexes into ``episode.object_names``; None: all, as recorded)."""
         rows = slice(None) if objects is None else list(objects)
-        arrays = {f.name: getattr(episode, f.name)[window] for f in fields(cls)}
+        recorded = [f.name for f in fields(cls) if f.name != "gripper_command"]
+        arrays = {name: getattr(episode, name)[window] for name in recorded}
         arrays["object_pos"] = arrays["object_pos"][:, rows]
         arrays["object_quat"] = arrays["object_quat"][:, rows]
+        command = commanded_gripper(episode)
         return cls(
-            **{name: np.ascontiguousarray(v, dtype=np.float32) for name, v in arrays.items()}
+            **{name: np.ascontiguousarray(v, dtype=np.float32) for name, v in arrays.items()},
+            gripper_command=None
+            if command is None
+            else np.ascontiguousarray(command[window], dtype=np.float32),
         )
 
     @property
     def nbytes(self) -> int:
-        return sum(getattr(self, f.name).nbytes for f in fields(self))
+        arrays = (getattr(self, f.name) for f in fields(self))
+        return sum(a.nbytes for a in arrays if a is not None)
+
+
+def commanded_gripper(episode: EpisodeData) -> NDArray[np.float64] | None:
+    """(T, 2) gripper opening command in force at each frame, in [0, 1]; None when no
+    recorded command carries a ``gripper`` (the opening is then all there is).
+
+    A command recorded at t_s is in force from the frame at t_s on (the frame's controller
+    target already holds it, as ``target_pos`` does); before the first one the gripper is
+    commanded open (1), as a robot is reset.
+    """
+    times, values = [], []
+    for command in episode.commands:
+        gripper = command.payload.get("gripper")
+        if gripper is not None:
+            times.append(command.t_s)
+            values.append(np.asarray(gripper, dtype=np.float64).reshape(2))
+    if not values:
+        return None
+    t_s = np.asarray(episode.t_s, dtype=np.float64)
+    # Commands are in time order; the last one at or before each frame applies.
+    last = np.searchsorted(np.asarray(times), t_s + 1e-9, side="right") - 1
+    table = np.vstack([np.ones((1, 2)), np.clip(np.asarray(values), 0.0, 1.0)])
+    commanded: NDArray[np.float64] = table[last + 1]
+    return commanded
 
 
 def training_arrays(episode: EpisodeArrays, indices: ArrayLike) -> dict[str, F32]:
@@ -123,6 +162,10 @@ def training_arrays(episode: EpisodeArrays, indices: ArrayLike) -> dict[str, F32
     following = np.append(k[1:], k[-1])
     target_pos = episode.target_pos.reshape(-1, 6).astype(np.float64)
     gripper = episode.gripper
+    if episode.gripper_command is None:
+        gripper_action = gripper[following]
+    else:
+        gripper_action = episode.gripper_command[k]
     columns = {
         "observation.qpos": episode.qpos[k],
         "observation.ee_pos": episode.ee_pos[k].reshape(n, 6),
@@ -132,7 +175,7 @@ def training_arrays(episode: EpisodeArrays, indices: ArrayLike) -> dict[str, F32
         "observation.object_quat": episode.object_quat[k].reshape(n, -1),
         "action.target_pos": target_pos[k],
         "action.target_quat": episode.target_quat[k].reshape(n, 8),
-        "action.gripper": gripper[following],
+        "action.gripper": gripper_action,
         "action.delta_pos": resum_deltas(np.diff(target_pos, axis=0), k),
         "action.delta_rotvec": relative_rotvec(
             episode.target_quat[k], episode.target_quat[following]

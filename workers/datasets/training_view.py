@@ -44,8 +44,9 @@ class TrainingFrames:
             - ``observation.object_pos`` (3m) [m], ``observation.object_quat`` (4m): the
               objects in ``object_names`` order, object-major (object 0's x, y, z first).
             - ``action.target_pos`` (6) [m], ``action.target_quat`` (8): the commanded
-              target pose at the frame; ``action.gripper`` (2): the opening at the next
-              frame (the last frame of an episode holds still).
+              target pose at the frame; ``action.gripper`` (2): the gripper opening
+              command in force at the frame (for episodes whose commands carry none, the
+              opening at the next frame; the last frame of an episode holds still).
             - ``action.delta_pos`` (6) [m], ``action.delta_rotvec`` (6) [rad, in the hand's
               frame], ``action.delta_gripper`` (2): the commanded change up to the next
               frame.

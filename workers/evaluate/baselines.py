@@ -51,6 +51,11 @@ class ExpertPolicy:
         """New episodes: every robot's expert starts over at its next frame."""
         self._experts = [None] * n_robots
 
+    def reset_robot(self, robot: int) -> None:
+        """A new episode on robot ``robot`` alone: its expert starts over."""
+        if robot < len(self._experts):
+            self._experts[robot] = None
+
     def act(self, frames: FrameBatch, task_names: Sequence[str]) -> ActionChunk:
         """One chunk per row of ``frames`` (row i is robot i since `reset`)."""
         n, h = len(frames.t_s), self.horizon

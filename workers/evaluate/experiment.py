@@ -14,6 +14,7 @@ import datetime as dt
 import time
 import uuid
 from collections.abc import Callable
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,7 @@ from workers.datasets.training_view import load_training_frames
 from workers.datasets.vn_dataset import EpisodeSource, build_vn_dataset
 from workers.evaluate.rollout import rollout
 from workers.evaluate.stats import summarize
-from workers.train.configuration import PolicyConfig, TrainConfig
+from workers.train.configuration import ConfigError, PolicyConfig, TrainConfig
 from workers.train.runtime import LoadedPolicy
 from workers.train.trainer import train
 from workers.vn import VNParams
@@ -110,9 +111,37 @@ def run_bc_experiment(
     robots: int = 10,
     device: str = "auto",
     seed: int = 0,
+    overrides: dict[str, Any] | None = None,
     log: Callable[[str], None] = lambda _m: None,
 ) -> dict[str, Any]:
-    """Record (unless ``dataset`` is given), train and evaluate; returns the JSON summary."""
+    """Record (unless ``dataset`` is given), train and evaluate; returns the JSON summary.
+
+    overrides: further `PolicyConfig` / `TrainConfig` fields by name (``n_action_steps``,
+    ``lr``…).
+
+    Raises:
+        ConfigError: an unknown or invalid field in ``overrides``.
+    """
+    policy_fields = {f.name for f in fields(PolicyConfig)}
+    train_fields = {f.name for f in fields(TrainConfig)}
+    extra = dict(overrides or {})
+    unknown = sorted(set(extra) - policy_fields - train_fields)
+    if unknown:
+        raise ConfigError(
+            unknown[0], f"unknown field; valid: {sorted(policy_fields | train_fields)}"
+        )
+    policy_config = PolicyConfig.from_dict(
+        {"head": head, **{k: v for k, v in extra.items() if k in policy_fields}}
+    )
+    train_config = TrainConfig.from_dict(
+        {
+            "steps": steps,
+            "objective": objective,
+            "device": device,
+            "seed": seed,
+            **{k: v for k, v in extra.items() if k in train_fields},
+        }
+    )
     facts: dict[str, Any] = {}
     if dataset is None:
         dataset, facts = record_dataset(
@@ -122,8 +151,8 @@ def run_bc_experiment(
     log(f"training {head}/{objective} on {len(frames.episode_ids)} episodes")
     started = time.perf_counter()
     result = train(
-        PolicyConfig(head=head),
-        TrainConfig(steps=steps, objective=objective, device=device, seed=seed),
+        policy_config,
+        train_config,
         frames,
         work_dir / f"run-{head}-{objective}",
     )
@@ -147,6 +176,7 @@ def run_bc_experiment(
         "head": head,
         "objective": objective,
         "steps": result.steps_done,
+        "overrides": extra,
         "train_seconds": round(train_s, 1),
         "success_rate": summary["success_rate"],
         "success_ci95": [summary["ci_low"], summary["ci_high"]],

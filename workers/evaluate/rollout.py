@@ -19,6 +19,7 @@ import numpy as np
 from backend.bots.pilot import TIME_LIMIT_FACTOR
 from sim_fleet.shard import DEFAULT_CONTROL_HZ, PROGRESS_EVERY, RECORD_HZ
 from sim_fleet.tasks import Task, TaskProgress, get_task
+from sim_fleet.tasks.needs_help import HelpAlarm, HelpConfig, HelpDetector
 from sim_fleet.world import World
 from workers.train.runtime import ChunkExecutor, Policy
 
@@ -47,6 +48,8 @@ class EpisodeOutcome:
         uncertainty_mean: mean of the policy's per-chunk uncertainty over the episode.
         uncertainty_max: its largest value.
         reason: "success", "time budget" or "physics diverged".
+        alarms: per needs-help detector asked of `rollout` (in its order), the episode's
+            alarm or None.
     """
 
     seed: int
@@ -58,6 +61,7 @@ class EpisodeOutcome:
     uncertainty_mean: float = 0.0
     uncertainty_max: float = 0.0
     reason: str = "time budget"
+    alarms: list[HelpAlarm | None] = field(default_factory=list)
 
     def as_row(self) -> dict[str, Any]:
         """The JSON row of the per-seed table."""
@@ -90,6 +94,7 @@ def rollout(
     executor: ExecutorFactory = ChunkExecutor,
     on_episode: OnEpisode | None = None,
     on_tick: Callable[[], None] | None = None,
+    help_configs: Sequence[HelpConfig] = (),
 ) -> list[EpisodeOutcome]:
     """Roll ``policy`` out once per seed on ``task``; outcomes in seed order.
 
@@ -104,6 +109,9 @@ def rollout(
         executor: builds the chunk executor for a wave of n robots.
         on_episode: called after each finished episode (progress reports; may raise to stop).
         on_tick: called about once per simulated second (cancel checks; may raise).
+        help_configs: one needs-help detector per config follows every episode, fed at
+            the detection rate with the policy's latest uncertainty; their alarms go in
+            `EpisodeOutcome.alarms` and do not end the episode.
 
     Raises:
         UnknownTaskError: ``task`` is not registered.
@@ -133,6 +141,7 @@ def rollout(
             tick_every,
             lambda outcome, done=outcomes: on_episode and on_episode(outcome, [*done, outcome]),
             on_tick,
+            help_configs,
         )
     return outcomes
 
@@ -148,6 +157,7 @@ def _run_wave(
     tick_every: int,
     finished: Callable[[EpisodeOutcome], Any],
     on_tick: Callable[[], None] | None,
+    help_configs: Sequence[HelpConfig] = (),
 ) -> list[EpisodeOutcome]:
     k = len(seeds)
     rows = list(range(k))
@@ -158,6 +168,10 @@ def _run_wave(
     policy.reset(k)
     names = [task.name] * k
     progress = [TaskProgress(task, world.object_names) for _ in rows]
+    detectors = [
+        [HelpDetector(task, world.object_names, c, world.config) for c in help_configs]
+        for _ in rows
+    ]
     # A policy that follows subtask progress sees it at the detection rate, as on the fleet.
     observe = getattr(policy, "observe", None)
     spreads: list[list[float]] = [[] for _ in rows]
@@ -192,13 +206,18 @@ def _run_wave(
                 if not finite[i]:
                     reason = "physics diverged"
                 else:
-                    progress[i].update(world.frame(i))
+                    frame = world.frame(i)
+                    progress[i].update(frame)
+                    unsure = spreads[i][-1] if spreads[i] else None
+                    for detector in detectors[i]:
+                        detector.update(frame, progress[i], unsure)
                     if progress[i].success:
                         reason = "success"
             if reason is None and t_s >= budget_s:
                 reason = "time budget"
             if reason is not None:
                 results[i] = _outcome(seeds[i], progress[i], spreads[i], t_s, reason)
+                results[i].alarms = [detector.alarm for detector in detectors[i]]
                 finished(results[i])
     return [results[i] for i in rows]
 

@@ -93,6 +93,11 @@ class PolicyConfig(_JsonConfig):
     hidden_dim, n_layers: width and depth of the MLP trunk.
     dropout: dropout probability in [0, 1).
     use_subtask: add the one-hot subtask index to the observation.
+    relative: observe each object's position from each hand and predict chunk positions
+        from the hands (`features.action_anchor`) instead of in the world frame.
+    observe_joints: put the joint positions (qpos) in the observation.
+    observe_object_pos: put the objects' world positions in the observation (always on
+        when `relative` is off: the policy would not see the objects otherwise).
     flow_steps: Euler steps when sampling the flow head.
     flow_samples: chunks sampled per observation; their mean is executed and their spread
         is the uncertainty (1 gives an uncertainty of 0).
@@ -100,6 +105,11 @@ class PolicyConfig(_JsonConfig):
     temporal_ensemble_coeff: ACT's exponential weight k in w_i = exp(-k i) over overlapping
         chunks (i = 0 the oldest) for the chunk head at execution; None executes chunks
         as they come.
+    gripper_threshold: at execution the gripper command is binary, open (1) at or above
+        this blended value and closed (0) below (`runtime.ChunkExecutor`); None sends the
+        predicted value as it is.
+    gripper_hysteresis: half-width of the band around gripper_threshold inside which the
+        previous open/closed state is kept.
     """
 
     head: Head = "chunk"
@@ -109,10 +119,25 @@ class PolicyConfig(_JsonConfig):
     n_layers: int = 3
     dropout: float = 0.1
     use_subtask: bool = False
+    # On by default: with absolute targets and world-frame objects a chunk regressor learns
+    # the average path of the demonstrations and misses the object by centimetres in closed
+    # loop (0 % on pick_place from 100 demonstrations); relative to the hands it generalizes.
+    relative: bool = True
+    # Off by default: with the joints and the objects' world positions a chunk regressor
+    # recognizes the demonstration it is in from the arm's exact pose and replays it
+    # instead of reading where the object is (copycat): 5 % on pick_place from 100
+    # demonstrations; without them (hands' pose + objects from the hands) 50 % and more.
+    observe_joints: bool = False
+    observe_object_pos: bool = False
     flow_steps: int = 10
     flow_samples: int = 8
     time_embed_dim: int = 64
     temporal_ensemble_coeff: float | None = 0.01
+    # Off by default: measured on pick_place (100 demonstrations, 30 held-out seeds) a
+    # threshold at 0.5 took a policy from 100 % to 53 %: it opens the hand wider (1) than the
+    # demonstrations did (0.76-0.96), an opening the policy observes and never saw.
+    gripper_threshold: float | None = None
+    gripper_hysteresis: float = 0.0
 
     def __post_init__(self) -> None:
         _choice(self, "head", HEADS)
@@ -130,12 +155,31 @@ class PolicyConfig(_JsonConfig):
         )
         _number(self, "dropout", 0.0, 0.95)
         _require(
+            isinstance(self.relative, bool),
+            "relative",
+            f"must be true or false, got {self.relative!r}",
+        )
+        for name in ("observe_joints", "observe_object_pos"):
+            _require(
+                isinstance(getattr(self, name), bool),
+                name,
+                f"must be true or false, got {getattr(self, name)!r}",
+            )
+        _require(
             isinstance(self.use_subtask, bool),
             "use_subtask",
             f"must be true or false, got {self.use_subtask!r}",
         )
         if self.temporal_ensemble_coeff is not None:
             _number(self, "temporal_ensemble_coeff", 0.0, 10.0)
+        if self.gripper_threshold is not None:
+            _number(self, "gripper_threshold", 0.0, 1.0, open_low=True)
+            _require(
+                self.gripper_threshold < 1.0,
+                "gripper_threshold",
+                f"must be below 1, got {self.gripper_threshold!r}",
+            )
+        _number(self, "gripper_hysteresis", 0.0, 0.5)
 
 
 @dataclass(frozen=True)

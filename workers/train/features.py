@@ -2,18 +2,27 @@
 
 Observation (one row per frame, D wide), in this order:
 
-    qpos              (n)   joint positions [rad] ([m] for gripper joints), normalized
+    qpos              (n)   joint positions [rad] ([m] for gripper joints), normalized; only
+                            with `FeatureLayout.joints`
     ee_pos            (6)   both grasp points [m], arm-major, normalized
     ee_rot6           (12)  both hand orientations as 6-D rotations (left as is)
     gripper           (2)   openings in [0, 1], normalized
-    object_pos        (3m)  the dataset's objects [m] in `object_names` order, normalized
+    object_pos        (3m)  the dataset's objects [m] in `object_names` order, normalized;
+                            only with `FeatureLayout.absolute_objects`
     object_rot6       (6m)  their orientations as 6-D rotations (left as is)
+    object_rel        (6m)  with `FeatureLayout.relative`: each object's position from each
+                            hand, object-major then arm, / `REL_SCALE_M`, clipped to
+                            ±`REL_CLIP` (objects parked off the table saturate)
     task              (T)   one-hot of the task index in `tasks`
     subtask           (S)   one-hot of the subtask index (count of completed subtasks),
                             only with `PolicyConfig.use_subtask`
 
 Action, per step of a chunk, per arm (left then right): target position (3) [m], normalized;
 target orientation as a 6-D rotation (6); gripper opening command (1), normalized: 20 wide.
+With `FeatureLayout.relative` the positions of a chunk are taken from the hands at the
+observed frame (``target - ee_pos``, in the same normalized units, `action_anchor`): the
+chunk then means "move this way", the same wherever the object lies, which is what lets a
+hundred demonstrations cover the table.
 
 A 6-D rotation is the first two columns of the rotation matrix (Zhou et al. 2019), read row
 by row: continuous, unlike quaternions (q and -q) or Euler angles. Decoding re-orthogonalizes
@@ -42,6 +51,8 @@ F64 = NDArray[np.float64]
 ACTION_PER_ARM = 10
 ACTION_DIM = 2 * ACTION_PER_ARM
 MIN_STD = 1e-4
+REL_SCALE_M = 0.1
+REL_CLIP = 5.0
 # Dataset columns the features read; each must have stats in stats.json.
 OBS_COLUMNS = (
     "observation.qpos",
@@ -132,7 +143,11 @@ class FeatureLayout:
 
     joint_count: n; object_names: m objects in dataset order; tasks: one-hot order;
     subtask_count: S one-hot width (0 when unused); horizon: H; frame_period_s: the dataset's
-    frame period [s]; obs_mean, obs_std: (D,); action_mean, action_std: (20,) per step.
+    frame period [s]; obs_mean, obs_std: (D,); action_mean, action_std: (20,) per step;
+    relative: object positions from the hands in the observation, chunk positions from the
+    hands (`action_anchor`); False in layouts saved before it existed.
+    joints, absolute_objects: whether the observation has the joint positions and the
+    objects' world positions; True in layouts saved before they existed.
     """
 
     joint_count: int
@@ -145,20 +160,22 @@ class FeatureLayout:
     obs_std: tuple[float, ...]
     action_mean: tuple[float, ...]
     action_std: tuple[float, ...]
+    relative: bool = False
+    joints: bool = True
+    absolute_objects: bool = True
 
     @property
     def segments(self) -> list[tuple[str, int]]:
         """(name, width) of the observation's parts, in order."""
         m = len(self.object_names)
-        parts = [
-            ("qpos", self.joint_count),
-            ("ee_pos", 6),
-            ("ee_rot6", 12),
-            ("gripper", 2),
-            ("object_pos", 3 * m),
-            ("object_rot6", 6 * m),
-            ("task", len(self.tasks)),
-        ]
+        parts = [("qpos", self.joint_count)] if self.joints else []
+        parts += [("ee_pos", 6), ("ee_rot6", 12), ("gripper", 2)]
+        if self.absolute_objects:
+            parts.append(("object_pos", 3 * m))
+        parts.append(("object_rot6", 6 * m))
+        if self.relative:
+            parts.append(("object_rel", 6 * m))
+        parts.append(("task", len(self.tasks)))
         if self.subtask_count:
             parts.append(("subtask", self.subtask_count))
         return parts
@@ -196,6 +213,9 @@ class FeatureLayout:
             "obs_std": list(self.obs_std),
             "action_mean": list(self.action_mean),
             "action_std": list(self.action_std),
+            "relative": self.relative,
+            "joints": self.joints,
+            "absolute_objects": self.absolute_objects,
         }
 
     @classmethod
@@ -236,12 +256,19 @@ def _mean_std(stats: Mapping[str, Any], column: str, width: int) -> tuple[F64, F
 
 
 def build_layout(
-    frames: TrainingFramesLike, horizon: int, use_subtask: bool, subtask_count: int | None = None
+    frames: TrainingFramesLike,
+    horizon: int,
+    use_subtask: bool,
+    subtask_count: int | None = None,
+    relative: bool = False,
+    joints: bool = True,
+    absolute_objects: bool = True,
 ) -> FeatureLayout:
     """The layout of a dataset's features, normalized with its stats.
 
     subtask_count defaults to 1 + the number of subtasks (or the largest ``subtask_index``
-    when larger). Raises FeatureError for a missing column or statistic.
+    when larger); joints / absolute_objects keep the qpos / object_pos parts (see
+    `FeatureLayout`). Raises FeatureError for a missing column or statistic.
     """
     for column in OBS_COLUMNS + ACTION_COLUMNS + ("task_index",):
         if column not in frames.columns:
@@ -257,7 +284,11 @@ def build_layout(
     ee_mean, ee_std = _mean_std(frames.stats, "observation.ee_pos", 6)
     grip_mean, grip_std = _mean_std(frames.stats, "observation.gripper", 2)
     obj_mean, obj_std = _mean_std(frames.stats, "observation.object_pos", 3 * m)
-    width_rest = 6 * m + len(tasks) + count
+    width_rest = 6 * m * (2 if relative else 1) + len(tasks) + count
+    if not joints:
+        qpos_mean, qpos_std = zero(0), one(0)
+    if not absolute_objects:
+        obj_mean, obj_std = zero(0), one(0)
     obs_mean = np.concatenate([qpos_mean, ee_mean, zero(12), grip_mean, obj_mean, zero(width_rest)])
     obs_std = np.concatenate([qpos_std, ee_std, one(12), grip_std, obj_std, one(width_rest)])
     pos_mean, pos_std = _mean_std(frames.stats, "action.target_pos", 6)
@@ -279,6 +310,9 @@ def build_layout(
         obs_std=tuple(obs_std.tolist()),
         action_mean=tuple(action_mean.tolist()),
         action_std=tuple(action_std.tolist()),
+        relative=relative,
+        joints=joints,
+        absolute_objects=absolute_objects,
     )
 
 
@@ -322,15 +356,21 @@ def assemble_observation(
     task_index, subtask_index (N,) ints (subtask ignored unless the layout has it).
     """
     n_rows = np.shape(qpos)[0]
-    parts = [
-        np.asarray(qpos, dtype=np.float64).reshape(n_rows, -1),
+    parts = [np.asarray(qpos, dtype=np.float64).reshape(n_rows, -1)] if layout.joints else []
+    parts += [
         np.asarray(ee_pos, dtype=np.float64).reshape(n_rows, 6),
         quat_to_rot6(np.asarray(ee_quat).reshape(n_rows, 2, 4)).reshape(n_rows, 12),
         np.asarray(gripper, dtype=np.float64).reshape(n_rows, 2),
-        np.asarray(object_pos, dtype=np.float64).reshape(n_rows, -1),
-        quat_to_rot6(np.asarray(object_quat).reshape(n_rows, -1, 4)).reshape(n_rows, -1),
-        _one_hot(task_index, len(layout.tasks)),
     ]
+    if layout.absolute_objects:
+        parts.append(np.asarray(object_pos, dtype=np.float64).reshape(n_rows, -1))
+    parts.append(quat_to_rot6(np.asarray(object_quat).reshape(n_rows, -1, 4)).reshape(n_rows, -1))
+    if layout.relative:
+        objects = np.asarray(object_pos, dtype=np.float64).reshape(n_rows, -1, 1, 3)
+        hands = np.asarray(ee_pos, dtype=np.float64).reshape(n_rows, 1, 2, 3)
+        rel = np.clip((objects - hands) / REL_SCALE_M, -REL_CLIP, REL_CLIP)
+        parts.append(rel.reshape(n_rows, -1))
+    parts.append(_one_hot(task_index, len(layout.tasks)))
     if layout.subtask_count:
         if subtask_index is None:
             raise FeatureError("this policy observes the subtask index; none was given")
@@ -406,6 +446,19 @@ def actions_from_columns(layout: FeatureLayout, columns: Mapping[str, np.ndarray
     raw = np.concatenate([pos, rot6, grip], axis=2).reshape(n, ACTION_DIM)
     normalized = (raw - np.asarray(layout.action_mean)) / np.asarray(layout.action_std)
     return normalized.astype(np.float32)
+
+
+def action_anchor(layout: FeatureLayout, ee_pos: np.ndarray) -> F32:
+    """(N, 20) what a relative layout's chunk positions are measured from: the hands
+    ``ee_pos`` (N, 2, 3) [m] in normalized action units (0 elsewhere; all 0 when the layout
+    is absolute). Training subtracts it from every step of a chunk, `act` adds it back."""
+    n = np.shape(ee_pos)[0]
+    anchor = np.zeros((n, 2, ACTION_PER_ARM))
+    if layout.relative:
+        mean = np.asarray(layout.action_mean).reshape(2, ACTION_PER_ARM)[:, 0:3]
+        std = np.asarray(layout.action_std).reshape(2, ACTION_PER_ARM)[:, 0:3]
+        anchor[:, :, 0:3] = (np.asarray(ee_pos, dtype=np.float64).reshape(n, 2, 3) - mean) / std
+    return anchor.reshape(n, ACTION_DIM).astype(np.float32)
 
 
 def decode_actions(layout: FeatureLayout, actions: np.ndarray) -> tuple[F64, F64, F64]:

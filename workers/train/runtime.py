@@ -34,6 +34,7 @@ from workers.train.checkpoint import read_policy
 from workers.train.configuration import PolicyConfig
 from workers.train.features import (
     FeatureLayout,
+    action_anchor,
     decode_actions,
     object_rows,
     observation_from_frames,
@@ -134,6 +135,12 @@ class LoadedPolicy:
         self._generator.manual_seed(self._seed)
         self._progress = [None] * n_robots
 
+    def reset_robot(self, robot: int) -> None:
+        """Start a new episode on robot ``robot`` alone (a fleet runner's robots do not
+        start their episodes together)."""
+        if robot < len(self._progress):
+            self._progress[robot] = None
+
     def make_executor(self, n_robots: int) -> ChunkExecutor:
         """A `ChunkExecutor` set up as this policy was trained to run."""
         coeff = self.policy_config.temporal_ensemble_coeff
@@ -141,6 +148,8 @@ class LoadedPolicy:
             n_robots,
             n_action_steps=self.n_action_steps,
             ensemble_coeff=coeff if self.policy_config.head == "chunk" else None,
+            gripper_threshold=self.policy_config.gripper_threshold,
+            gripper_hysteresis=self.policy_config.gripper_hysteresis,
         )
 
     def observe(self, frames: FrameBatch, task_names: Sequence[str]) -> np.ndarray:
@@ -178,7 +187,8 @@ class LoadedPolicy:
         chunk, spread = self.model.predict(  # type: ignore[operator]
             torch.from_numpy(obs).to(self.device), self._generator
         )
-        pos, quat, gripper = decode_actions(self.layout, chunk.float().cpu().numpy())
+        steps = chunk.float().cpu().numpy() + action_anchor(self.layout, frames.ee_pos)[:, None]
+        pos, quat, gripper = decode_actions(self.layout, steps)
         return ActionChunk(pos, quat, gripper, spread.float().cpu().numpy(), self.dt_s)
 
 
@@ -216,13 +226,22 @@ class ChunkExecutor:
         n_robots: number of robots.
         n_action_steps: chunk steps executed before `needs_chunk` asks for the next one.
         ensemble_coeff: ACT's k; None executes the newest chunk alone.
+        gripper_threshold: makes the gripper command binary: fully open (1) at or above
+            this blended value, closed (0) below; None sends the blended value as it is.
+        gripper_hysteresis: half-width of a band around the threshold inside which a
+            robot's gripper keeps its previous binary state (no chatter at the switch).
 
     Times are the robots' simulation times [s]; a chunk pushed at t covers
     [t, t + (H - 1)·dt_s] and is held until it no longer covers the present.
     """
 
     def __init__(
-        self, n_robots: int, n_action_steps: int = 8, ensemble_coeff: float | None = None
+        self,
+        n_robots: int,
+        n_action_steps: int = 8,
+        ensemble_coeff: float | None = None,
+        gripper_threshold: float | None = None,
+        gripper_hysteresis: float = 0.0,
     ) -> None:
         if n_robots < 1:
             raise ValueError(f"n_robots must be at least 1, got {n_robots}")
@@ -232,15 +251,24 @@ class ChunkExecutor:
             math.isfinite(ensemble_coeff) and ensemble_coeff >= 0
         ):
             raise ValueError(f"ensemble_coeff must be a number >= 0, got {ensemble_coeff}")
+        if gripper_threshold is not None and not (0.0 < gripper_threshold < 1.0):
+            raise ValueError(f"gripper_threshold must be in (0, 1), got {gripper_threshold}")
+        if not (math.isfinite(gripper_hysteresis) and gripper_hysteresis >= 0):
+            raise ValueError(f"gripper_hysteresis must be >= 0, got {gripper_hysteresis}")
         self.n_robots = n_robots
         self.n_action_steps = n_action_steps
         self.ensemble_coeff = ensemble_coeff
+        self.gripper_threshold = gripper_threshold
+        self.gripper_hysteresis = gripper_hysteresis
         self._held: list[list[_Held]] = [[] for _ in range(n_robots)]
+        # Per robot and arm, the last binary gripper command (True: open).
+        self._open = np.ones((n_robots, 2), dtype=bool)
 
     def reset(self, robot: int | None = None) -> None:
         """Forget the chunks of ``robot`` (every robot when None)."""
         for i in range(self.n_robots) if robot is None else [robot]:
             self._held[i] = []
+            self._open[i] = True
 
     def needs_chunk(self, robot: int, t_s: float) -> bool:
         """Whether ``robot`` has executed n_action_steps of its newest chunk at ``t_s``."""
@@ -272,7 +300,18 @@ class ChunkExecutor:
             pos, quat, gripper = _sample(held[0], t_s)
         else:
             pos, quat, gripper = self._ensemble(held, t_s)
+        if self.gripper_threshold is not None:
+            gripper = self._binary_gripper(robot, gripper)
         return RobotCommand(pos=pos, quat=quat, gripper=np.clip(gripper, 0.0, 1.0))
+
+    def _binary_gripper(self, robot: int, gripper: np.ndarray) -> np.ndarray:
+        """Open (1) or closed (0) per arm, switching only outside the hysteresis band."""
+        threshold = self.gripper_threshold or 0.5
+        band = self.gripper_hysteresis
+        was_open = self._open[robot]
+        now_open = np.where(was_open, gripper >= threshold - band, gripper >= threshold + band)
+        self._open[robot] = now_open
+        return np.where(now_open, 1.0, 0.0)
 
     def _ensemble(self, held: list[_Held], t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         k = self.ensemble_coeff or 0.0

@@ -34,6 +34,7 @@ from workers.train.configuration import ConfigError, PolicyConfig, TrainConfig
 from workers.train.features import (
     FeatureLayout,
     TrainingFramesLike,
+    action_anchor,
     actions_from_columns,
     build_layout,
     chunk_rows,
@@ -117,14 +118,16 @@ def resolve_device(name: str) -> torch.device:
 class PreparedData:
     """A dataset as tensors on the training device.
 
-    obs: (N, D); actions: (N, 20) per-frame normalized actions; end_rows: (N,) one past each
-    row's episode; weights: (N,) loss weights; train_rows, val_rows: the rows of each split
-    (frames with weight 0 left out); split: episode ids per side.
+    obs: (N, D); actions: (N, 20) per-frame normalized actions; anchors: (N, 20) what a
+    chunk observed at each row is taken relative to (`features.action_anchor`); end_rows:
+    (N,) one past each row's episode; weights: (N,) loss weights; train_rows, val_rows: the
+    rows of each split (frames with weight 0 left out); split: episode ids per side.
     """
 
     layout: FeatureLayout
     obs: Tensor
     actions: Tensor
+    anchors: Tensor
     weights: Tensor
     end_rows: NDArray[np.int64]
     train_rows: NDArray[np.int64]
@@ -180,9 +183,18 @@ def prepare_data(
     device: torch.device,
 ) -> PreparedData:
     """Features, weights and the split of a dataset (see `PreparedData`)."""
-    layout = build_layout(frames, policy_config.horizon, policy_config.use_subtask)
+    layout = build_layout(
+        frames,
+        policy_config.horizon,
+        policy_config.use_subtask,
+        relative=policy_config.relative,
+        joints=policy_config.observe_joints,
+        absolute_objects=policy_config.observe_object_pos or not policy_config.relative,
+    )
     obs = observation_from_columns(layout, frames.columns)
     actions = actions_from_columns(layout, frames.columns)
+    n_rows = actions.shape[0]
+    anchors = action_anchor(layout, frames.columns["observation.ee_pos"].reshape(n_rows, 2, 3))
     weights = frame_weights(train_config, frames)
     episode = np.asarray(frames.episode_index, dtype=np.int64).reshape(-1)
     # episode_index may count episodes of a larger build; rows are what episode_starts says.
@@ -202,6 +214,7 @@ def prepare_data(
         layout=layout,
         obs=torch.from_numpy(obs).to(device),
         actions=torch.from_numpy(actions).to(device),
+        anchors=torch.from_numpy(anchors).to(device),
         weights=torch.from_numpy(weights.astype(np.float32)).to(device),
         end_rows=episode_end_rows(ordinal, starts),
         train_rows=train_rows,
@@ -220,7 +233,7 @@ def make_batch(data: PreparedData, rows: NDArray[np.int64], horizon: int) -> dic
     index = torch.from_numpy(rows).to(device)
     return {
         "obs": data.obs[index],
-        "action": data.actions[torch.from_numpy(chunk).to(device)],
+        "action": data.actions[torch.from_numpy(chunk).to(device)] - data.anchors[index][:, None],
         "action_is_pad": torch.from_numpy(pad).to(device),
     }
 

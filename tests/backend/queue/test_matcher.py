@@ -17,6 +17,8 @@ from backend.queue import service
 from backend.queue.matcher import LOCK_KEY, Matcher
 from backend.queue.models import QueueEntry, SessionStatus, TeleopSession
 from sim_fleet import bus
+from sim_fleet.pilot import deployments
+from sim_fleet.pilot.deployments import Deployment
 from tests.factories import make_user
 
 
@@ -98,3 +100,61 @@ def test_two_overlapping_passes_never_give_one_robot_two_active_sessions(
             ("s00-r000", early.id),
             ("s00-r001", late.id),
         ]
+
+
+def _deploy_entry(client: redis.Redis, robot_id: str) -> None:
+    """A deploy's entry, written before the robot's shard has applied ``load_policy``."""
+    entry = Deployment("policy-1", "v1", "pick_place", "artifacts/policies/p", "pilot-s")
+    assert deployments.add(client, {robot_id: entry}) is None
+
+
+def test_a_robot_being_deployed_is_not_handed_to_a_tutor(
+    redis_client: redis.Redis,
+    session_factory: sessionmaker[Session],
+    settings: Settings,
+    db: Session,
+) -> None:
+    tutor = make_user(db, "tutor")
+    service.join(db, tutor, [])
+    db.commit()
+    # The registry still shows both idle in teleop: the deploy has not reached the shard.
+    _robots_online(redis_client, "s00-r000", "s00-r001")
+    _deploy_entry(redis_client, "s00-r000")
+
+    assert Matcher(redis_client, session_factory, settings).run_once() == 1
+    assert redis_client.xlen(bus.control_stream("s00-r000")) == 0
+    with session_factory() as check:
+        active = check.scalars(select(TeleopSession)).all()
+        assert [(s.robot_id, s.user_id) for s in active] == [("s00-r001", tutor.id)]
+
+
+def test_a_deploy_between_a_pass_and_its_commit_wins_and_the_tutor_waits(
+    redis_client: redis.Redis,
+    session_factory: sessionmaker[Session],
+    settings: Settings,
+    db: Session,
+) -> None:
+    tutor = make_user(db, "tutor")
+    service.join(db, tutor, [])
+    db.commit()
+    _robots_online(redis_client, "s00-r000")
+
+    def deploy_meanwhile_factory() -> Session:
+        session = session_factory()
+
+        @event.listens_for(session, "after_commit", once=True)
+        def deployed(*_: object) -> None:
+            # A deploy read the sessions before this commit and wrote its entry after the
+            # pass had read the deployments.
+            _deploy_entry(redis_client, "s00-r000")
+
+        return session
+
+    racing = Matcher(redis_client, deploy_meanwhile_factory, settings)  # type: ignore[arg-type]
+    assert racing.run_once() == 0
+    assert redis_client.xlen(bus.control_stream("s00-r000")) == 0, "no assign was sent"
+    with session_factory() as check:
+        session = check.scalars(select(TeleopSession)).one()
+        assert session.status == SessionStatus.ended and session.end_reason == "robot deployed"
+        entry = check.scalar(select(QueueEntry).where(QueueEntry.user_id == tutor.id))
+        assert entry is not None and entry.status == "waiting" and entry.session_id is None

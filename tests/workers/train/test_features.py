@@ -12,6 +12,7 @@ from workers.datasets.training_view import TrainingFrames
 from workers.train.features import (
     FeatureError,
     FeatureLayout,
+    action_anchor,
     actions_from_columns,
     build_layout,
     chunk_rows,
@@ -59,6 +60,58 @@ def test_actions_decode_back_to_the_dataset_targets(recorded: TrainingFrames) ->
     target = recorded.columns["action.target_quat"].reshape(n, 2, 4)
     assert np.allclose(np.abs(np.sum(quat * target, axis=-1)), 1.0, atol=1e-5)
     assert np.allclose(gripper, recorded.columns["action.gripper"], atol=1e-5)
+
+
+def test_relative_chunks_decode_back_to_the_dataset_targets(recorded: TrainingFrames) -> None:
+    """A relative layout's chunks are taken from the hands at the observed frame; adding the
+    live hands back (as `act` does) gives the recorded world-frame targets."""
+    layout = build_layout(recorded, horizon=8, use_subtask=False, relative=True)
+    assert FeatureLayout.from_dict(layout.to_dict()) == layout
+    n, m = recorded.frame_count, len(recorded.object_names)
+    assert layout.obs_dim == build_layout(recorded, 8, False).obs_dim + 6 * m
+    ee = recorded.columns["observation.ee_pos"].reshape(n, 2, 3)
+    anchor = action_anchor(layout, ee)
+    rows = np.arange(0, n, 7)
+    chunk, _ = chunk_rows(
+        rows, episode_end_rows(recorded.episode_index, recorded.episode_starts), 8
+    )
+    relative = actions_from_columns(layout, recorded.columns)[chunk] - anchor[rows][:, None]
+    pos, _, _ = decode_actions(layout, relative + action_anchor(layout, ee[rows])[:, None])
+    target = recorded.columns["action.target_pos"].reshape(n, 2, 3)[chunk]
+    assert np.allclose(pos, target, atol=1e-5)
+    # Moving the hands and objects together leaves what the policy sees of objects alone.
+    obs = observation_from_columns(layout, recorded.columns)
+    moved = dict(recorded.columns)
+    shift = np.array([0.03, -0.02, 0.0])
+    moved["observation.ee_pos"] = (ee + shift).reshape(n, 6)
+    objects = recorded.columns["observation.object_pos"].reshape(n, m, 3)
+    moved["observation.object_pos"] = (objects + shift).reshape(n, 3 * m)
+    start = sum(width for name, width in layout.segments[:6])
+    rel = slice(start, start + 6 * m)
+    assert layout.segments[6] == ("object_rel", 6 * m)
+    assert np.allclose(observation_from_columns(layout, moved)[:, rel], obs[:, rel], atol=1e-5)
+
+
+def test_a_layout_without_joints_or_world_object_positions_ignores_them(
+    recorded: TrainingFrames,
+) -> None:
+    """The default policy observes the hands and the objects from the hands, not the joints
+    nor where the objects lie in the world: changing those changes nothing it sees."""
+    layout = build_layout(recorded, 8, False, relative=True, joints=False, absolute_objects=False)
+    assert FeatureLayout.from_dict(layout.to_dict()) == layout
+    n, m = recorded.frame_count, len(recorded.object_names)
+    full = build_layout(recorded, 8, False, relative=True)
+    assert layout.obs_dim == full.obs_dim - layout.joint_count - 3 * m
+    names = [name for name, _ in layout.segments]
+    assert "qpos" not in names and "object_pos" not in names and "object_rel" in names
+    obs = observation_from_columns(layout, recorded.columns)
+    assert obs.shape == (n, layout.obs_dim) and np.all(np.isfinite(obs))
+    moved = dict(recorded.columns)
+    moved["observation.qpos"] = recorded.columns["observation.qpos"] + 0.1
+    assert np.array_equal(observation_from_columns(layout, moved), obs)
+    assert not np.array_equal(
+        observation_from_columns(full, moved), observation_from_columns(full, recorded.columns)
+    )
 
 
 def test_training_and_live_observations_agree(recorded: TrainingFrames) -> None:

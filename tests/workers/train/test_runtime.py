@@ -100,3 +100,32 @@ def test_temporal_ensembling_blends_overlapping_chunks_oldest_first() -> None:
     only_new = plain.command(0, 0.2)
     assert only_new is not None and only_new.pos is not None
     assert only_new.pos[0, 0] == pytest.approx(100.0)
+
+
+def _gripper_chunk(value: float, horizon: int = 4) -> ActionChunk:
+    chunk = _constant_chunk(0.0, horizon)
+    chunk.gripper[:] = value
+    return chunk
+
+
+def test_the_gripper_command_is_binary_with_hysteresis() -> None:
+    executor = ChunkExecutor(1, n_action_steps=1, gripper_threshold=0.5, gripper_hysteresis=0.1)
+    sent = []
+    for i, value in enumerate([0.9, 0.45, 0.35, 0.55, 0.65, 0.45]):
+        executor.push(0, _gripper_chunk(value), 0, 0.1 * i)
+        command = executor.command(0, 0.1 * i)
+        assert command is not None and command.gripper is not None
+        sent.append(float(command.gripper[0]))
+    # Open until below 0.4, closed until above 0.6: an averaged 0.45 neither closes an open
+    # hand nor opens a closed one.
+    assert sent == [1.0, 1.0, 0.0, 0.0, 1.0, 1.0]
+    executor.reset(0)
+    executor.push(0, _gripper_chunk(0.45), 0, 0.0)
+    command = executor.command(0, 0.0)
+    assert command is not None and command.gripper is not None
+    assert command.gripper[0] == 1.0  # a new episode starts open
+    raw = ChunkExecutor(1, n_action_steps=1)
+    raw.push(0, _gripper_chunk(0.3), 0, 0.0)
+    command = raw.command(0, 0.0)
+    assert command is not None and command.gripper is not None
+    assert command.gripper[0] == pytest.approx(0.3)

@@ -1,0 +1,1 @@
+"""Policies on the fleet: the shared deployment table and the policy runner (``dfactory pilot``)."""
