@@ -256,3 +256,16 @@ def bench_replay(
 
     result = run_replay_benchmark(viewers, opens=opens, duration_s=seconds, browser=browser)
     typer.echo(json.dumps(result))
+
+
+@bench_app.command("policy")
+def bench_policy(
+    robots: Annotated[int, typer.Option(min=1, help="robots per inference batch")] = 100,
+    steps: Annotated[int, typer.Option(min=1, help="training steps per head")] = 200,
+    demos: Annotated[int, typer.Option(min=1, help="bot demonstrations to train on")] = 10,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON (the only format)")] = True,
+) -> None:
+    """Training samples/s and inference ms per batch of both policy heads, on this CPU."""
+    from workers.train.bench import run_policy_bench
+
+    print(json.dumps(run_policy_bench(robots=robots, steps=steps, demos=demos)))
