@@ -186,8 +186,14 @@ def test_a_deployed_policy_records_episodes_and_survives_its_runner(
         lambda: all(e.state == "policy" for e in _robots(redis_client).values()),
         timeout_s=60,
     )
-    table = deployments.read_all(redis_client)
-    assert {d.runner for d in table.values()} == {f"{os.uname().nodename}-{second.pid}"}
+    # A robot may show the second runner's first command a moment before its lease entry
+    # names that runner: wait for both.
+    second_name = f"{os.uname().nodename}-{second.pid}"
+    _wait(
+        "the second runner holding both leases",
+        lambda: {d.runner for d in deployments.read_all(redis_client).values()} == {second_name},
+        timeout_s=30,
+    )
     listed = http.get("/api/deployments", headers=supervisor).json()
     assert [d["robot_id"] for d in listed["items"]] == robots
     assert any(p["robots"] == 2 and p["online"] for p in listed["pilots"])
