@@ -15,6 +15,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.concurrency import run_in_threadpool
 
 from backend import __version__
+from backend.admin.router import router as admin_router
 from backend.auth.dependencies import RoleGuard
 from backend.auth.router import router as auth_router
 from backend.config import Settings, get_settings
@@ -22,6 +23,7 @@ from backend.datasets.router import router as datasets_router
 from backend.db import make_engine, make_session_factory
 from backend.episodes.ingest import EventConsumer
 from backend.episodes.router import router as episodes_router
+from backend.exports.router import router as exports_router
 from backend.fleet.router import router as fleet_router
 from backend.health.monitor import HealthMonitor
 from backend.health.router import router as health_router
@@ -35,6 +37,8 @@ from backend.kit.security_headers import API_DOCS_POLICY, SecurityHeaders
 from backend.labeling.router import router as labeling_router
 from backend.leaderboards.moments import MomentStore
 from backend.leaderboards.router import router as leaderboards_router
+from backend.metrics.http import HttpMetricsMiddleware, request_histogram
+from backend.metrics.router import router as metrics_router
 from backend.policies.compare import router as policy_compare_router
 from backend.policies.router import router as policies_router
 from backend.queue.matcher import Matcher
@@ -43,6 +47,7 @@ from backend.queue.signals import notify_user
 from backend.replay.router import router as replay_router
 from backend.replay.service import ReplayStore
 from backend.rewards.router import router as rewards_router
+from backend.supervision.router import router as supervision_router
 from backend.teleop.hub import Hub
 from backend.teleop.router import router as teleop_router
 from backend.teleop.router import ws_router as teleop_ws_router
@@ -70,6 +75,10 @@ API_ROUTERS = (
     # Before the registry's router: /policies/compare is not a policy id.
     policy_compare_router,
     policies_router,
+    supervision_router,
+    metrics_router,
+    admin_router,
+    exports_router,
 )
 
 
@@ -161,6 +170,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(
         SecurityHeaders, policies={"/docs": API_DOCS_POLICY, "/redoc": API_DOCS_POLICY}
     )
+    # Outermost, so a request's time includes the other middlewares; served at /metrics.
+    app.state.http_requests = request_histogram()
+    app.add_middleware(HttpMetricsMiddleware, histogram=app.state.http_requests)
     for router in (*API_ROUTERS, teleop_ws_router, viewer_client_router, pages_router):
         app.include_router(router)
     document_errors(app, API_ROUTERS, RoleGuard)

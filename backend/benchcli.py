@@ -17,6 +17,9 @@ def bench_fleet(
     seconds: Annotated[float, typer.Option(help="measured wall seconds")] = 30.0,
     task: Annotated[str, typer.Option(help="task every robot runs")] = "pick_place",
     control_hz: Annotated[float, typer.Option(help="the shard's control rate in Hz")] = 100.0,
+    idle: Annotated[
+        int, typer.Option(min=0, help="extra robots with no session, waiting for a tutor")
+    ] = 0,
     json_output: Annotated[
         bool, typer.Option("--json", help="print JSON (the only format)")
     ] = True,
@@ -24,7 +27,8 @@ def bench_fleet(
     """One shard, every robot recording an episode under a scripted command stream."""
     from sim_fleet.bench import run_fleet_benchmark
 
-    typer.echo(json.dumps(run_fleet_benchmark(robots, seconds, task, control_hz=control_hz)))
+    result = run_fleet_benchmark(robots, seconds, task, control_hz=control_hz, idle=idle)
+    typer.echo(json.dumps(result))
 
 
 @bench_app.command("pilot")
@@ -44,6 +48,51 @@ def bench_pilot(
     from sim_fleet.pilot.bench import run_pilot_benchmark
 
     typer.echo(json.dumps(run_pilot_benchmark(robots, seconds, policy, task)))
+
+
+@bench_app.command("takeover")
+def bench_takeover(
+    robots: Annotated[int, typer.Option(help="deployed robots, driven by one runner", min=1)] = 4,
+    takeovers: Annotated[int, typer.Option(help="takeovers, round robin", min=1)] = 20,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Takeover request to the first supervisor command applied, on a private stack."""
+    from backend.supervision.bench import run_takeover_benchmark
+
+    typer.echo(json.dumps(run_takeover_benchmark(robots, takeovers)))
+
+
+@bench_app.command("supervise")
+def bench_supervise(
+    robots: Annotated[int, typer.Option(help="deployed robots, driven by one runner", min=1)] = 50,
+    seconds: Annotated[float, typer.Option(help="measured wall seconds", min=1.0)] = 60.0,
+    supervisors: Annotated[int, typer.Option(help="bot supervisors", min=1)] = 5,
+    stalling: Annotated[
+        float, typer.Option(help="share of the robots on the random baseline", min=0.0, max=1.0)
+    ] = 0.2,
+    until: Annotated[
+        str, typer.Option(help="correct until the next 'subtask' or the task is 'done'")
+    ] = "done",
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Policies on a private fleet, some stalling, their alerts answered by bot supervisors."""
+    from backend.supervision.bench_supervise import run_supervise_benchmark
+
+    if until not in ("subtask", "done"):
+        typer.echo(f"error: --until {until!r}; expected 'subtask' or 'done'", err=True)
+        raise typer.Exit(2)
+    result = run_supervise_benchmark(
+        robots,
+        seconds,
+        supervisors=supervisors,
+        stalling=stalling,
+        until="done" if until == "done" else "subtask",
+    )
+    typer.echo(json.dumps(result))
 
 
 @bench_app.command("vn")

@@ -14,6 +14,8 @@ import typer
 from backend.benchcli import bench_app
 from backend.config import Settings
 from backend.experimentcli import experiment_app
+from backend.exportcli import export_app
+from backend.loadtest.cli import loadtest_command
 from backend.pilotcli import pilot_command
 from backend.preflight import PreflightError, check_database, check_port, check_redis, load_settings
 from backend.traincli import train_command
@@ -25,8 +27,10 @@ user_app = typer.Typer(help="Manage user accounts.", no_args_is_help=True)
 app.add_typer(user_app, name="user")
 app.add_typer(bench_app, name="bench")
 app.add_typer(experiment_app, name="experiment")
+app.add_typer(export_app, name="export")
 app.command("train")(train_command)
 app.command("pilot")(pilot_command)
+app.command("loadtest")(loadtest_command)
 
 
 def _fail(exc: PreflightError) -> None:
@@ -298,6 +302,50 @@ def bot_labeler(
     )
     typer.echo(json.dumps(summary))
     raise typer.Exit(0 if summary["errors"] == 0 and summary["labels_lost"] == 0 else 1)
+
+
+@app.command("bot-supervisor")
+def bot_supervisor(
+    supervisors: Annotated[int, typer.Option(help="bot supervisors to run", min=1)] = 1,
+    duration: Annotated[
+        float, typer.Option(help="wall seconds to answer alerts for", min=0.0)
+    ] = 60.0,
+    until: Annotated[
+        str, typer.Option(help="correct until the next 'subtask' completes or the task is 'done'")
+    ] = "subtask",
+    correction_limit: Annotated[
+        float, typer.Option(help="seconds before a correction ends the episode (failure)", min=1.0)
+    ] = 40.0,
+    url: Annotated[
+        str | None, typer.Option(help="the API (default http://DFACTORY_HOST:DFACTORY_PORT)")
+    ] = None,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Run bot supervisors (bot-supervisor-000, …) that answer needs-help alerts through the
+    public API and correct the robots with the scripted expert."""
+    from backend.bots.supervisor import run_bot_supervisors
+
+    try:
+        settings = load_settings()
+        check_database(settings)
+    except PreflightError as exc:
+        _fail(exc)
+    if until not in ("subtask", "done"):
+        typer.echo(f"error: --until {until!r}; expected 'subtask' or 'done'", err=True)
+        raise typer.Exit(2)
+    summary = run_bot_supervisors(
+        settings.database_url,
+        settings.secret_key,
+        url or f"http://{settings.host}:{settings.port}",
+        count=supervisors,
+        duration_s=duration,
+        until="done" if until == "done" else "subtask",
+        correction_limit_s=correction_limit,
+    )
+    typer.echo(json.dumps(summary))
+    raise typer.Exit(0 if summary["errors"] == 0 else 1)
 
 
 @app.command()

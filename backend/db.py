@@ -147,4 +147,5 @@ def import_all_models() -> None:
     import backend.labeling.models
     import backend.policies.models
     import backend.queue.models
-    import backend.rewards.models  # noqa: F401
+    import backend.rewards.models
+    import backend.supervision.models  # noqa: F401

@@ -119,3 +119,64 @@ def experiment_needs_help(
     except (ValueError, KeyError) as exc:
         raise typer.BadParameter(str(exc)) from exc
     typer.echo(json.dumps(summary))
+
+
+@experiment_app.command("loop")
+def experiment_loop(
+    task: Annotated[str, typer.Option(help="task to learn")] = "pick_place",
+    demos: Annotated[int, typer.Option(min=1, help="demonstrations of iteration 0")] = 25,
+    iterations: Annotated[
+        int, typer.Option(min=1, help="deploy → collect → retrain → evaluate rounds")
+    ] = 3,
+    robots: Annotated[int, typer.Option(min=1, help="fleet robots running the policy")] = 10,
+    supervisors: Annotated[int, typer.Option(min=1, help="bot supervisors")] = 2,
+    collect_s: Annotated[
+        float, typer.Option("--collect-seconds", min=10.0, help="fleet time per iteration [s]")
+    ] = 180.0,
+    until: Annotated[str, typer.Option(help="a correction drives to: subtask or done")] = (
+        "subtask"
+    ),
+    steps: Annotated[int, typer.Option(min=1, help="optimizer steps per training")] = 2000,
+    eval_episodes: Annotated[int, typer.Option(min=1, help="held-out evaluation seeds")] = 50,
+    intervention_weight: Annotated[
+        float, typer.Option(min=0.0, help="loss weight of the supervisors' frames")
+    ] = 3.0,
+    autonomous_weight: Annotated[
+        float, typer.Option(min=0.0, help="loss weight of the frames the policy drove")
+    ] = 0.0,
+    device: Annotated[str, typer.Option(help="auto, cpu or cuda")] = "auto",
+    seed: Annotated[int, typer.Option(help="seeds the demonstrations and the training")] = 0,
+    work_dir: Annotated[
+        Path | None, typer.Option(help="keep the episodes, datasets, policies and stack here")
+    ] = None,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="print JSON (the only format)")
+    ] = True,
+) -> None:
+    """Deploy, supervise with bots, retrain on demonstrations + corrections, evaluate, repeat."""
+    from backend.supervision.loop_experiment import LoopSettings, run_loop_experiment
+
+    if until not in ("subtask", "done"):
+        raise typer.BadParameter("expected subtask or done", param_hint="--until")
+    settings = LoopSettings(
+        task=task,
+        demos=demos,
+        iterations=iterations,
+        robots=robots,
+        supervisors=supervisors,
+        collect_s=collect_s,
+        until=until,
+        steps=steps,
+        eval_episodes=eval_episodes,
+        intervention_weight=intervention_weight,
+        autonomous_weight=autonomous_weight,
+        device=device,
+        seed=seed,
+    )
+    with tempfile.TemporaryDirectory(prefix="dfactory-loop-") as tmp:
+        root = work_dir or Path(tmp)
+        root.mkdir(parents=True, exist_ok=True)
+        summary = run_loop_experiment(
+            root, settings, log=lambda message: typer.echo(message, err=True)
+        )
+    typer.echo(json.dumps(summary))

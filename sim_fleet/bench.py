@@ -1,5 +1,6 @@
 """``dfactory bench fleet``: a shard with every robot in an episode, recording, driven by a
-scripted command stream from a separate process, timed tick by tick."""
+scripted command stream from a separate process, timed tick by tick; optionally with idle
+robots beside them that wait for a tutor (nobody's, their physics resting)."""
 
 from __future__ import annotations
 
@@ -96,14 +97,32 @@ def machine_probe_us(seconds: float = 0.3) -> float:
     return round(float(np.median(blocks)), 2)
 
 
+def _mujoco_us_per_robot_step(shard: Shard, rounds: int = 30) -> float:
+    """CPU in [µs] of one bare physics step (``mj_step2`` + ``mj_step1``, as the World
+    steps) of each of the shard's robots in turn, in their current state."""
+    import mujoco
+
+    m, datas = shard.world.model, shard.world.datas
+    started = time.process_time()
+    for _ in range(rounds):
+        for d in datas:
+            mujoco.mj_step2(m, d)
+            mujoco.mj_step1(m, d)
+    return round((time.process_time() - started) / (rounds * len(datas)) * 1e6, 2)
+
+
 def run_fleet_benchmark(
     robots: int,
     seconds: float,
     task: str = "pick_place",
     redis_url: str | None = None,
     control_hz: float = DEFAULT_CONTROL_HZ,
+    idle: int = 0,
 ) -> dict[str, Any]:
-    """Run the benchmark; starts a private Redis unless ``redis_url`` is given."""
+    """Run the benchmark; starts a private Redis unless ``redis_url`` is given.
+
+    ``idle`` robots join the ``robots`` driven ones in the shard without a session; the
+    per-robot figures then count every robot of the shard."""
     from backend.kit.redis import free_port, start_redis_server
 
     probe_before = machine_probe_us()
@@ -114,21 +133,37 @@ def run_fleet_benchmark(
             server = start_redis_server(port, Path(tmp) / "redis")
             redis_url = f"redis://127.0.0.1:{port}/0"
         try:
-            result = _measure(robots, seconds, task, redis_url, Path(tmp) / "episodes", control_hz)
+            result = _measure(
+                robots, seconds, task, redis_url, Path(tmp) / "episodes", control_hz, idle
+            )
         finally:
             if server is not None:
                 server.terminate()
                 server.wait()
-    return {**result, "machine_probe_us": [probe_before, machine_probe_us()]}
+    probe_after = machine_probe_us()
+    bare_us = (probe_before + probe_after) / 2
+    return {
+        **result,
+        "overhead_vs_bare_physics": round(result["cpu_us_per_robot_tick"] / bare_us, 2),
+        "machine_probe_us": [probe_before, probe_after],
+    }
 
 
 def _measure(
-    robots: int, seconds: float, task: str, redis_url: str, episodes: Path, control_hz: float
+    robots: int,
+    seconds: float,
+    task: str,
+    redis_url: str,
+    episodes: Path,
+    control_hz: float,
+    idle: int = 0,
 ) -> dict[str, Any]:
     client = redis.Redis.from_url(redis_url)
-    shard = Shard(client, shard=90, n_robots=robots, episodes_dir=episodes, control_hz=control_hz)
+    total = robots + idle
+    shard = Shard(client, shard=90, n_robots=total, episodes_dir=episodes, control_hz=control_hz)
     shard.start()
-    for slot in shard.slots:
+    driven = shard.slots[:robots]
+    for slot in driven:
         session = f"bench-{slot.robot_id}"
         bus.send_control(
             client, slot.robot_id, "assign", task=task, session=session, seed=slot.index
@@ -138,12 +173,14 @@ def _measure(
     ready = mp.get_context("spawn").Event()
     feeder = mp.get_context("spawn").Process(
         target=_command_stream,
-        args=(redis_url, [s.robot_id for s in shard.slots], seconds + 1.0, ready),
+        args=(redis_url, [s.robot_id for s in driven], seconds + 1.0, ready),
         daemon=True,
     )
     feeder.start()
     ready.set()
     time.sleep(0.2)
+    # Idle robots settle after their start before they rest, as in a running fleet.
+    shard.run(max_ticks=shard.tick + shard.rest_settle_ticks)
     freeze_long_lived()  # as `dfactory fleet` does
     shard.tick_ms.clear()
     shard.phase_s = dict.fromkeys(shard.phase_s, 0.0)
@@ -155,16 +192,18 @@ def _measure(
     shard.run(max_ticks=shard.tick + ticks)
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     recorder_cpu = cpu_seconds(recorder_pid) - recorder_cpu0
-    recording = all(slot.recorder is not None for slot in shard.slots)
-    applied = sum(max(slot.last_seq, 0) for slot in shard.slots)
+    recording = all(slot.recorder is not None for slot in driven)
+    applied = sum(max(slot.last_seq, 0) for slot in driven)
     feeder.terminate()
     feeder.join()
+    physics_us = _mujoco_us_per_robot_step(shard)
     shard.close()
     ticks_run = shard.tick - start_tick
     tick_ms = np.asarray(shard.tick_ms)
     sim_s = ticks_run * shard.period_s
     return {
         "robots": robots,
+        "idle_robots": idle,
         "seconds": round(wall, 3),
         "sim_seconds": round(sim_s, 3),
         "real_time_factor": round(sim_s / wall, 3),
@@ -173,7 +212,13 @@ def _measure(
         "tick_max_ms": round(float(tick_ms.max()), 3),
         "cpu_cores_used": round((cpu + recorder_cpu) / wall, 3),
         "cpu_cores_recorder": round(recorder_cpu / wall, 3),
-        "physics_steps_per_s": round(robots * ticks_run * shard.world.substeps / wall, 1),
+        # All shard and recorder CPU per robot per control tick [µs]; divided by the probe's
+        # bare step it travels between machines (``overhead_vs_bare_physics``).
+        "cpu_us_per_robot_tick": round((cpu + recorder_cpu) / max(total * ticks_run, 1) * 1e6, 2),
+        # MuJoCo alone on the shard's own robots (their contacts, their memory), timed after
+        # the run: the floor under cpu_us_per_robot_tick; the rest is Python and I/O.
+        "mujoco_us_per_robot_step": physics_us,
+        "physics_steps_per_s": round(total * ticks_run * shard.world.substeps / wall, 1),
         "physics_timestep_ms": round(float(shard.world.model.opt.timestep) * 1000, 3),
         "control_hz": round(1.0 / shard.period_s, 3),
         "recording": recording,

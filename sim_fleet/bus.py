@@ -43,7 +43,14 @@ CONTROL_MAXLEN = 1_000
 HEARTBEAT_TIMEOUT_S = 3.0
 
 ROBOT_STATES = ("idle", "resetting", "teleop", "policy", "hold", "fault")
-EVENT_KINDS = ("episode_started", "episode_finished", "episode_recovered", "fault", "needs_help")
+EVENT_KINDS = (
+    "episode_started",
+    "episode_finished",
+    "episode_recovered",
+    "fault",
+    "needs_help",
+    "intervention",
+)
 CONTROL_KINDS = (
     "assign",
     "release",
@@ -54,6 +61,8 @@ CONTROL_KINDS = (
     "reset",
     "load_policy",
     "hold",
+    "takeover",
+    "handback",
 )
 
 

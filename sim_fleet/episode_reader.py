@@ -126,6 +126,22 @@ class EpisodeData:
         """Events of one kind (subtask, outcome, intervention, mode), in time order."""
         return [e for e in self.events if e.kind == kind]
 
+    @property
+    def intervention(self) -> np.ndarray:
+        """(T,) True on the frames a supervisor drove: from each intervention's ``start``
+        event to its ``end`` (or the episode's end), as LeRobot's ``intervention`` feature."""
+        flags = np.zeros(self.frame_count, dtype=bool)
+        start: float | None = None
+        for event in self.events_of("intervention"):
+            if event.data.get("phase") == "start":
+                start = event.t_s if start is None else start
+            elif start is not None:
+                flags |= (self.t_s >= start) & (self.t_s < event.t_s)
+                start = None
+        if start is not None:
+            flags |= self.t_s >= start
+        return flags
+
 
 def read_episode(path: str | os.PathLike[str]) -> EpisodeData:
     """Reads an episode file written by ``EpisodeRecorder`` (finished or recovered).

@@ -8,7 +8,8 @@ Each tick (``1 / control_hz`` of sim time, 10 ms by default, paced to wall time 
    due this tick are stepped first, ``STATE_GROUP`` at a time, each group's states published
    as soon as it is stepped (`World.step_in_groups`). A driven robot's state is due on every
    tick that applied a new command, otherwise often enough for ``STATE_MIN_HZ``; an idle
-   robot's at ``IDLE_STATE_HZ``;
+   robot's at ``IDLE_STATE_HZ`` (an idle robot nobody holds rests, its physics not stepped
+   but at ``REST_STEP_HZ``, once settled ``REST_SETTLE_S`` after its reset);
 3. record the applied commands; on a frame tick (``RECORD_HZ``), detect subtasks and success
    (10 Hz, a fifth of the robots each frame tick);
 4. read reliable control requests (assign, start/stop episode, …) from the streams of the
@@ -40,12 +41,20 @@ each starts in state ``hold`` until the policy runner's first command (then ``po
 ends on detected success or when its driven time passes the task's budget (a failure), and
 the next one starts at once on a new layout. A policy robot whose runner has gone silent for
 `PILOT_SILENCE_S` holds where it is; time held does not count against the budget.
+
+A supervisor takes a policy episode over with ``takeover`` (their teleop session): the arms
+hold, the runner's session is refused and the supervisor's commands drive the robot (state
+``teleop``), with no budget and no detectors, until ``handback``: ``resume`` holds the robot
+for the runner again, ``end`` ends the episode with the supervisor's outcome. Both write a
+``/task/intervention`` event and emit ``intervention``; the episode ends with mode
+``supervised``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime
+import functools
 import logging
 import math
 import os
@@ -83,7 +92,7 @@ from sim_fleet.robot.commands import (
 from sim_fleet.tasks.base import TaskProgress
 from sim_fleet.tasks.needs_help import HelpConfig, HelpDetector
 from sim_fleet.tasks.registry import UnknownTaskError, get_task
-from sim_fleet.world import World
+from sim_fleet.world import STATE_ARRAYS, World
 
 log = logging.getLogger("dfactory.fleet")
 
@@ -98,6 +107,11 @@ IDLE_STATE_HZ = 5.0
 STATE_MIN_HZ = 30.0
 # Robots stepped between two publishes: smaller groups publish sooner, each costs one write.
 STATE_GROUP = 20
+# An idle robot nobody holds rests (its physics is not stepped, it holds exactly) once it has
+# settled for REST_SETTLE_S of sim time after its reset, and then steps once every
+# 1 / REST_STEP_HZ [s] so that what still moves settles further.
+REST_SETTLE_S = 1.0
+REST_STEP_HZ = 1.0
 # Subtask detection covers a robot every this many frame ticks (10 Hz at RECORD_HZ).
 PROGRESS_EVERY = 5
 # Every stream is read at this rate [Hz], for hints lost (a Redis reconnect) or never sent.
@@ -149,8 +163,15 @@ class RobotSlot:
     help: tuple[str, HelpDetector] | None = None
     # The uncertainty the policy runner sent with its latest command (None: not sent).
     policy_uncertainty: float | None = None
+    # While a supervisor has taken over (``takeover``): the deployment's session, given
+    # back at the hand-back; the slot's ``session`` is then the supervisor's.
+    policy_session: str | None = None
+    # The current episode had an intervention: it is recorded with mode "supervised".
+    supervised: bool = False
+    # While idle and nobody's, the robot's physics rests from this tick on (see REST_SETTLE_S).
+    rests_from_tick: int = 0
 
-    @property
+    @functools.cached_property
     def channel(self) -> bytes:
         return bus.state_channel(self.robot_id).encode()
 
@@ -236,6 +257,10 @@ class Shard:
         # Rates in ticks: a frame every `record_every` ticks, and so on.
         self.record_every = max(1, round(control_hz / RECORD_HZ))
         self.idle_state_every = max(1, round(control_hz / IDLE_STATE_HZ))
+        self.rest_settle_ticks = round(control_hz * REST_SETTLE_S)
+        self.rest_step_every = max(1, round(control_hz / REST_STEP_HZ))
+        for slot in self.slots:
+            slot.rests_from_tick = self.rest_settle_ticks
         self.control_sweep_every = max(1, round(control_hz / CONTROL_SWEEP_HZ))
         self._control_ids = {bus.control_stream(s.robot_id): ">" for s in self.slots}
         self._last_heartbeat = 0.0
@@ -604,7 +629,7 @@ class Shard:
             self._reset(slot, task, seed)
         elif kind == "release":
             self._end_if_recording(slot, "failure", body.get("reason") or "released")
-            slot.session, slot.tutor_id = None, None
+            slot.session, slot.tutor_id, slot.policy_session = None, None, None
             if slot.mode == "policy":  # undeployed: back to the tutors
                 slot.mode, slot.policy_id, slot.policy_version = "teleop", None, None
             self._reset(slot, slot.task, self._new_seed())
@@ -650,6 +675,10 @@ class Shard:
                 self.cameras.disable(slot.index)
         elif kind == "load_policy":
             self._load_policy(slot, body)
+        elif kind == "takeover":
+            self._take_over(slot, body)
+        elif kind == "handback":
+            self._hand_back(slot, body)
         # The registry shows the change now, not at the next heartbeat.
         writes = self._writes if self._writes is not None else self.client
         writes.hset(bus.ROBOTS_KEY, slot.robot_id, self._registry_entry(slot))
@@ -684,6 +713,79 @@ class Shard:
         self._reset(slot, task, seed)
         self._start_episode(slot, uuid.uuid4().hex)
 
+    def _hold_arms(self, slot: RobotSlot) -> None:
+        """Targets at the measured pose: the arms stop where they are."""
+        frame = self.world.frame(slot.index)
+        self.world.apply_command(slot.index, RobotCommand(pos=frame.ee_pos, quat=frame.ee_quat))
+
+    def _intervention_event(self, slot: RobotSlot, phase: str, body: dict[str, Any]) -> None:
+        """The ``/task/intervention`` event in the episode file and ``intervention`` on
+        ``fleet:events`` (the registry's intervention row takes its episode time)."""
+        t_s = self.world.time_s(slot.index)
+        data = {"phase": phase, "t_s": t_s, "session": slot.session or "", **body}
+        if slot.recorder is not None:
+            slot.recorder.write_event(t_s, "intervention", data)
+        self._emit(
+            "intervention",
+            robot_id=slot.robot_id,
+            episode_id=slot.episode_id,
+            at=time.time(),
+            **data,
+        )
+
+    def _take_over(self, slot: RobotSlot, body: dict[str, Any]) -> None:
+        """A supervisor takes a policy episode over: the robot holds, the runner's commands
+        are refused, the supervisor's session drives it; the episode goes on recording.
+
+        Body: ``session`` (the supervisor's teleop session), ``supervisor_id``, ``reason``,
+        ``alarm_id``. Refused (ValueError) unless the robot runs a policy episode that no
+        supervisor holds.
+        """
+        session = body.get("session")
+        if not isinstance(session, str) or not session:
+            raise ValueError("takeover: expected the supervisor's session")
+        if slot.mode != "policy" or slot.recorder is None:
+            raise ValueError("takeover: the robot runs no policy episode")
+        if slot.policy_session is not None:
+            raise ValueError("takeover: a supervisor has taken the robot over already")
+        self._hold_arms(slot)
+        slot.policy_session, slot.session = slot.session, session
+        slot.state, slot.supervised = "teleop", True
+        # The supervisor's commands start their own sequence and clutch mapping.
+        slot.hand, slot.last_seq = [None, None], -1
+        fields = {k: body.get(k) for k in ("supervisor_id", "reason", "alarm_id")}
+        self._intervention_event(slot, "start", fields)
+
+    def _hand_back(self, slot: RobotSlot, body: dict[str, Any]) -> None:
+        """The supervisor hands the robot back: ``action`` "resume" (the runner drives it on
+        from where it is) or "end" (the episode ends with ``outcome``, the next one starts).
+
+        Refused (ValueError) for a robot not taken over, or a session that does not hold it.
+        """
+        if slot.policy_session is None:
+            raise ValueError("handback: no supervisor has taken the robot over")
+        if body.get("session") != slot.session:
+            raise ValueError("handback for a session that does not hold the robot")
+        action, outcome = body.get("action"), body.get("outcome", "failure")
+        if action not in ("resume", "end"):
+            raise ValueError(f"handback action {action!r}; expected resume or end")
+        if action == "end" and outcome not in OUTCOMES:
+            raise ValueError(f"outcome {outcome!r}; expected one of {OUTCOMES}")
+        self._hold_arms(slot)
+        self._intervention_event(
+            slot, "end", {"action": action, "outcome": outcome if action == "end" else None}
+        )
+        slot.session, slot.policy_session = slot.policy_session, None
+        slot.hand, slot.last_seq = [None, None], -1
+        if action == "resume" and slot.recorder is not None:
+            # Held until the runner's first command, as at an episode's start.
+            slot.state, slot.last_command_tick = "hold", self.tick
+            return
+        if slot.recorder is not None:
+            self._finish_episode(slot, outcome, reason="ended by supervisor")
+        # The policy episode loop starts the next episode on the idle robot.
+        self._reset(slot, slot.task, self._new_seed())
+
     def _run_policy_episodes(self) -> None:
         """On a frame tick: the policy robots' episode loop (see the module docstring)."""
         frame_s = self.record_every * self.period_s
@@ -691,6 +793,8 @@ class Shard:
         for slot in self.slots:
             if slot.mode != "policy" or slot.session is None or slot.task is None:
                 continue
+            if slot.policy_session is not None:
+                continue  # a supervisor drives it: no budget, no silence hold, no auto end
             if slot.recorder is None:
                 if slot.state == "idle":  # after a reset (fault, diverged physics, stop)
                     self._start_episode(slot, uuid.uuid4().hex)
@@ -733,6 +837,7 @@ class Shard:
         slot.hand = [None, None]
         slot.last_seq = -1
         slot.state = "idle"
+        slot.rests_from_tick = self.tick + self.rest_settle_ticks
 
     def _start_episode(self, slot: RobotSlot, episode_id: str) -> None:
         if slot.task is None:
@@ -753,7 +858,7 @@ class Shard:
         }
         # The file is created by the recorder process, as are all its writes.
         slot.recorder = self._recorder.open(episode_id, metadata, started_at)
-        slot.episode_id = episode_id
+        slot.episode_id, slot.supervised = episode_id, False
         slot.progress = TaskProgress(get_task(slot.task), self.world.object_names)
         slot.markers = []
         slot.episode_started_tick = self.tick
@@ -803,7 +908,7 @@ class Shard:
             "seed": slot.seed,
             "tutor_id": slot.tutor_id,
             "session": slot.session,
-            "mode": slot.mode,
+            "mode": "supervised" if slot.supervised and slot.mode == "policy" else slot.mode,
             **self._policy_fields(slot),
             "outcome": outcome,
             "reason": reason,
@@ -950,6 +1055,21 @@ class Shard:
         # A new command's state is what a tutor waits for: those robots are stepped first.
         return fresh + owed
 
+    def _resting(self) -> set[int]:
+        """Indexes of the robots whose physics rests this tick: idle, nobody's (no session,
+        not deployed) and settled since their last reset, but for one tick in
+        ``rest_step_every`` (at a phase of its own per robot, to spread the cost)."""
+        tick, every = self.tick, self.rest_step_every
+        return {
+            slot.index
+            for slot in self.slots
+            if slot.state == "idle"
+            and slot.session is None
+            and slot.mode != "policy"
+            and tick >= slot.rests_from_tick
+            and (tick + slot.index) % every
+        }
+
     def _step_and_publish(self, started: float) -> float:
         """Step the physics in groups, robots with a state due first, and publish each
         group's states as soon as it is stepped: a state waits for its own robot's physics
@@ -966,20 +1086,17 @@ class Shard:
         rest += list(range(len(self.slots), self.world.n_robots))  # a 0-robot shard's spare
         if rest:
             groups.append(rest)
-        for group in self.world.step_in_groups(groups):
+        for group in self.world.step_in_groups(groups, self._resting()):
             if group is rest:
                 continue
             publish_started = time.perf_counter()
             t_server_ms = time.time() * 1e3
-            batch = [
-                resp_publish(
-                    self.slots[i].channel,
-                    bus.encode_state(
-                        self._state(self.slots[i], self.world.frame(i, copy=False), t_server_ms)
-                    ),
-                )
-                for i in group
-            ]
+            times, arrays = self.world.state_rows(group)
+            batch = []
+            for i, t_s, robot_arrays in zip(group, times, arrays, strict=True):
+                slot = self.slots[i]
+                message = self._state(slot, t_s, robot_arrays, t_server_ms)
+                batch.append(resp_publish(slot.channel, bus.encode_state(message)))
             self._write_states(b"".join(batch))
             now = time.perf_counter()
             publish_s += now - publish_started
@@ -1005,31 +1122,25 @@ class Shard:
             self._state_publisher.disconnect()
             self._state_publisher = None
 
-    def _state(self, slot: RobotSlot, frame: RobotFrame, t_server_ms: float) -> dict[str, Any]:
-        """The ``state`` message of one robot (docs/protocol.md); t_server_ms is the wall
-        clock in [ms] when it is published."""
+    @staticmethod
+    def _state(
+        slot: RobotSlot, t_s: float, arrays: tuple[np.ndarray, ...], t_server_ms: float
+    ) -> dict[str, Any]:
+        """The ``state`` message of one robot (docs/protocol.md): its time t_s in [s] and
+        its arrays as `World.state_rows` gives them; t_server_ms is the wall clock in [ms]
+        when it is published."""
         progress = slot.progress
-        f32 = np.float32
         return {
             "type": "state",
             "robot_id": slot.robot_id,
             "state": slot.state,
             "task": slot.task,
             "episode_id": slot.episode_id,
-            "t_s": frame.t_s,
+            "t_s": t_s,
             "seq": slot.last_seq,
             "t_client": slot.last_client_t,
             "t_server": t_server_ms,
-            "ee_pos": frame.ee_pos.astype(f32).ravel(),
-            "ee_quat": frame.ee_quat.astype(f32).ravel(),
-            "target_pos": frame.target_pos.astype(f32).ravel(),
-            "target_quat": frame.target_quat.astype(f32).ravel(),
-            "gripper": frame.gripper.astype(f32),
-            "qpos": frame.qpos.astype(f32),
-            "qvel": frame.qvel.astype(f32),
-            "object_pos": frame.object_pos.astype(f32).ravel(),
-            "object_quat": frame.object_quat.astype(f32).ravel(),
-            "clamped": frame.clamped,
+            **dict(zip(STATE_ARRAYS, arrays, strict=True)),
             "subtasks_done": progress.done if progress else [],
             "success": bool(progress.success) if progress else False,
             "rejected": slot.rejected,
@@ -1088,6 +1199,16 @@ class Shard:
     def _registry_entry(self, slot: RobotSlot) -> bytes:
         # A robot nobody holds has no task, whatever its workcell was last laid out for.
         busy = slot.session is not None or slot.episode_id is not None
+        # An episode's progress for the supervisors' grid: subtasks done of all, time [s].
+        progress: dict[str, Any] = {}
+        if slot.progress is not None and slot.episode_id is not None:
+            done = slot.progress.done
+            progress = {
+                "subtasks_done": int(np.count_nonzero(done)),
+                "subtasks_total": len(done),
+                "episode_t_s": round(self.world.time_s(slot.index), 2),
+                "supervised": slot.policy_session is not None,
+            }
         return bus.encode_registry_entry(
             self.shard,
             slot.state,
@@ -1097,6 +1218,7 @@ class Shard:
             mode=slot.mode,
             pid=os.getpid(),
             **self._policy_fields(slot),
+            **progress,
         )
 
     def _emit(self, kind: str, **fields: Any) -> None:

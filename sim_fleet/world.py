@@ -4,6 +4,8 @@
 (`step`) runs IK for every arm in one batch, writes the servo commands and advances each robot
 by one control period of physics substeps. Between ticks each MjData is kept with its position
 stage computed (`mj_step1`), so poses and Jacobians read at a tick boundary match `qpos`.
+A robot the caller leaves resting for a tick (``step_in_groups(..., resting=…)``) holds its
+state exactly, its physics not advanced; only its clock moves on by the control period.
 
 Commands from outside go through `apply_command`, which validates them first (see
 `sim_fleet.robot.commands`). Pure simulation: no I/O besides compiling the model.
@@ -12,7 +14,9 @@ Commands from outside go through `apply_command`, which validates them first (se
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Set as AbstractSet
 from typing import Any
 
 import mujoco
@@ -25,6 +29,19 @@ from sim_fleet.robot.controller import ControllerConfig, FleetController
 from sim_fleet.tasks import Task, get_task
 
 _UP = np.array([1.0, 0.0, 0.0, 0.0])
+# The arrays of a state message (docs/protocol.md), in the order `World.state_rows` gives them.
+STATE_ARRAYS = (
+    "ee_pos",
+    "ee_quat",
+    "target_pos",
+    "target_quat",
+    "gripper",
+    "qpos",
+    "qvel",
+    "object_pos",
+    "object_quat",
+    "clamped",
+)
 
 
 def _arm_index(arm: int | str) -> int:
@@ -38,17 +55,18 @@ def _arm_index(arm: int | str) -> int:
 
 
 class _RobotViews:
-    """Numpy views into one MjData that the per-tick copy reads, made once."""
+    """The per-tick reads of one MjData, made once: ``span`` is one read-only float64 view
+    over the part of its buffer from ``qpos`` to the grasp sites' ``site_xmat``, so that a
+    robot's whole state is copied into the batch with one array copy (`World._read_robot`)."""
 
-    def __init__(self, d: mujoco.MjData, n_robot_joints: int, sites: slice) -> None:
+    def __init__(self, d: mujoco.MjData, span_len: int) -> None:
         self.data = d
-        self.qpos = d.qpos
-        # Robot joints come first, each with one qpos, one dof and one row of xaxis.
-        self.qvel_robot = d.qvel[:n_robot_joints]
-        self.site_xpos = d.site_xpos[sites]
-        self.site_xmat = d.site_xmat[sites]
-        self.xaxis = d.xaxis[:n_robot_joints]
-        self.xanchor = d.xanchor[:n_robot_joints]
+        self.ctrl = d.ctrl
+        # MjData keeps its fixed-size arrays in one buffer; the span reaches from qpos into
+        # the arrays after it (`World._index_data` checks the layout).
+        self.span = np.lib.stride_tricks.as_strided(
+            d.qpos, shape=(span_len,), strides=(d.qpos.itemsize,), writeable=False
+        )
 
 
 class World:
@@ -97,19 +115,23 @@ class World:
         self.camera_names = model.CAMERA_NAMES
         self.tasks: list[Task | None] = [None] * n_robots
         self._index_model()
+        self._index_data()
         k, m = n_robots, self.model
-        # Batch copies of every robot's state, refreshed after each tick.
+        # Batch copies of every robot's state, refreshed after each tick: row i of `_span` is
+        # robot i's span (see `_RobotViews`), and the state arrays are views into it.
         self._time = np.zeros(k)
-        self._qpos = np.zeros((k, m.nq))
-        self._qvel = np.zeros((k, self._n_robot_q))
-        self._ee_pos = np.zeros((k, 2, 3))
-        self._ee_mat = np.zeros((k, 2, 9))
+        self._span = np.zeros((k, self._span_len))
+        self._qpos = self._span_field("qpos", 0, (m.nq,))
+        self._qvel = self._span_field("qvel", 0, (self._n_robot_q,))
+        self._ee_pos = self._span_field("site_xpos", 3 * self._site_slice.start, (2, 3))
+        self._ee_mat = self._span_field("site_xmat", 9 * self._site_slice.start, (2, 9))
+        self._xaxis = self._span_field("xaxis", 0, (self._n_robot_q, 3))
+        self._xanchor = self._span_field("xanchor", 0, (self._n_robot_q, 3))
         self._ee_quat = np.tile(_UP, (k, 2, 1))
         self._gripper_open = np.ones((k, 2))
-        self._xaxis = np.zeros((k, self._n_robot_q, 3))
-        self._xanchor = np.zeros((k, self._n_robot_q, 3))
         self._ctrl = np.zeros((k, m.nu))
-        self._views = [_RobotViews(d, self._n_robot_q, self._site_slice) for d in self.datas]
+        self._views = [_RobotViews(d, self._span_len) for d in self.datas]
+        self._ctrl_rows = list(self._ctrl)  # row views, made once
         for i in range(n_robots):
             self.reset(i)
 
@@ -152,6 +174,40 @@ class World:
         self._obj_dadr = {
             name: m.jnt_dofadr[j] for name, j in zip(self.object_names, obj_joints, strict=True)
         }
+
+    def _index_data(self) -> None:
+        """Where the arrays a tick reads lie in an MjData's buffer, in float64 from qpos."""
+        sites_end = self._site_slice.stop
+        reads = {  # array → float64 entries read from its start
+            "qpos": self.model.nq,
+            "qvel": self._n_robot_q,
+            "xanchor": 3 * self._n_robot_q,
+            "xaxis": 3 * self._n_robot_q,
+            "site_xpos": 3 * sites_end,
+            "site_xmat": 9 * sites_end,
+        }
+        layouts = {
+            tuple(getattr(d, name).ctypes.data - d.qpos.ctypes.data for name in reads)
+            for d in self.datas
+        }
+        offsets = layouts.pop()
+        if layouts or any(o < 0 or o % 8 for o in offsets):
+            raise RuntimeError("MjData arrays are not laid out in one buffer after qpos")
+        self._span_offsets = {name: o // 8 for name, o in zip(reads, offsets, strict=True)}
+        self._span_len = max(self._span_offsets[name] + size for name, size in reads.items())
+
+    def _span_field(self, name: str, start: int, shape: tuple[int, ...]) -> np.ndarray:
+        """A (K, *shape) view into `_span` of MjData array ``name`` from its entry ``start``
+        (C order within a row)."""
+        span, size = self._span, np.dtype(np.float64).itemsize
+        inner = [size * math.prod(shape[j + 1 :]) for j in range(len(shape))]
+        return np.ndarray(
+            (span.shape[0], *shape),
+            dtype=np.float64,
+            buffer=span,
+            offset=(self._span_offsets[name] + start) * size,
+            strides=(span.strides[0], *inner),
+        )
 
     # ------------------------------------------------------------------ reset and scene
 
@@ -273,13 +329,20 @@ class World:
         for _ in self.step_in_groups([range(self.n_robots)]):
             pass
 
-    def step_in_groups(self, groups: Sequence[Sequence[int]]) -> Iterator[Sequence[int]]:
+    def step_in_groups(
+        self, groups: Sequence[Sequence[int]], resting: AbstractSet[int] = frozenset()
+    ) -> Iterator[Sequence[int]]:
         """`step`, yielding each group of robots as soon as its physics is done.
 
         IK runs for every robot first; then each group (together they must cover every
         robot once) is stepped and read, and yielded, so a caller can publish those robots'
         states while the next group steps. After the last group the World is where `step`
         leaves it.
+
+        The robots in ``resting`` (robot indexes; each still in one group) are not stepped:
+        their physics state, and so their frame, stays exactly as it was, and only their
+        time advances by the control period. Resting suits a robot that holds still with
+        nobody driving it; the next tick it is not resting it steps on from that state.
         """
         # Arm joints are hinges: the Jacobian follows from their axes and anchors.
         jac = ik.hinge_jacobian(
@@ -290,17 +353,23 @@ class World:
         self._ctrl[:, self._arm_act] = q_cmd
         self._ctrl[:, self._gripper_act] = self._gripper_ctrl(self.controller.gripper_cmd)
         m, substeps = self.model, self.substeps
+        period_s = substeps * m.opt.timestep
+        views, ctrl_rows, times, spans = self._views, self._ctrl_rows, self._time, self._span
         for group in groups:
             for i in group:
-                d = self.datas[i]
-                d.ctrl[:] = self._ctrl[i]
+                v = views[i]
+                d = v.data
+                if i in resting:
+                    d.time += period_s
+                    times[i] = d.time
+                    continue
+                v.ctrl[:] = ctrl_rows[i]
                 for _ in range(substeps):
                     mujoco.mj_step2(m, d)
                     mujoco.mj_step1(m, d)
-                self._read_robot(i)
-                self._finish_quat(i)
-            rows = list(group)
-            self._gripper_open[rows] = self._gripper_opening(self._qpos[rows])
+                times[i] = d.time  # `_read_robot`, inlined: this loop is the fleet's hot path
+                spans[i] = v.span
+            self._finish_rows(list(group))
             yield group
 
     @staticmethod
@@ -312,35 +381,26 @@ class World:
     def _read_robot(self, i: int) -> None:
         """Copy robot i's measured state and joint axes into the batch arrays."""
         v = self._views[i]
-        d = v.data
-        self._time[i] = d.time
-        self._qpos[i] = v.qpos
-        self._qvel[i] = v.qvel_robot
-        self._ee_pos[i] = v.site_xpos
-        self._ee_mat[i] = v.site_xmat
-        self._xaxis[i] = v.xaxis
-        self._xanchor[i] = v.xanchor
+        self._time[i] = v.data.time
+        self._span[i] = v.span
 
     def _refresh_robot(self, i: int) -> None:
         """Robot i's batch entries after a change outside the tick (reset, teleport)."""
         self._read_robot(i)
-        self._finish_quat(i)
-        self._gripper_open[i] = self._gripper_opening(self._qpos[i : i + 1])[0]
+        self._finish_rows([i])
 
     def _gripper_opening(self, qpos: np.ndarray) -> np.ndarray:
         """(n, 2) gripper openings in [0, 1] from (n, nq) joint positions."""
         fingers = qpos[:, self._finger_qadr]
         return np.clip(fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0)  # type: ignore[no-any-return]
 
-    def _finish_quat(self, i: int) -> None:
-        """Robot i's end-effector quaternions from their matrices, with MuJoCo's C
-        conversion (numpy's per-call overhead would dominate a batch of a few robots);
-        the same convention as `ik.mat_to_quat` (w >= 0)."""
-        quat, mats = self._ee_quat[i], self._ee_mat[i]
-        for arm in (0, 1):
-            mujoco.mju_mat2Quat(quat[arm], mats[arm])
-            if quat[arm, 0] < 0.0:
-                quat[arm] *= -1.0
+    def _finish_rows(self, rows: list[int]) -> None:
+        """The batch entries derived from the copied state of robots ``rows``: end-effector
+        quaternions (w >= 0) and gripper openings, for the rows at once (per robot, the
+        Python around each conversion would cost more than the conversion)."""
+        mats = self._ee_mat[rows]
+        self._ee_quat[rows] = ik.mat_to_quat(mats.reshape(len(rows), 2, 3, 3))
+        self._gripper_open[rows] = self._gripper_opening(self._qpos[rows])
 
     # ------------------------------------------------------------------ state
 
@@ -384,6 +444,28 @@ class World:
             objects[..., 3:].copy(),
             c.clamped[index],
         )
+
+    def state_rows(self, rows: Sequence[int]) -> tuple[list[float], list[tuple[np.ndarray, ...]]]:
+        """The state of the robots ``rows`` as a state message carries it: their times in
+        [s], and for each robot its arrays in `STATE_ARRAYS` order, flattened, float32
+        (``clamped`` bool). Each field is converted for all rows at once; a robot's arrays
+        are rows of those batches (contiguous, so orjson writes them directly)."""
+        index = np.asarray(rows, dtype=np.intp)
+        n, c, f32 = len(index), self.controller, np.float32
+        objects = self._qpos[index][:, self._obj_qslice].reshape(n, -1, 7)
+        fields = (
+            self._ee_pos[index].astype(f32).reshape(n, -1),
+            self._ee_quat[index].astype(f32).reshape(n, -1),
+            c.target_pos[index].astype(f32).reshape(n, -1),
+            c.target_quat[index].astype(f32).reshape(n, -1),
+            self._gripper_open[index].astype(f32),
+            self._qpos[index, : self._n_robot_q].astype(f32),
+            self._qvel[index].astype(f32),
+            objects[..., :3].astype(f32).reshape(n, -1),
+            objects[..., 3:].astype(f32).reshape(n, -1),
+            c.clamped[index],
+        )
+        return self._time[index].tolist(), list(zip(*(list(f) for f in fields), strict=True))
 
     def finite(self) -> np.ndarray:
         """(K,) True for each robot whose joint positions are all finite (physics sound)."""

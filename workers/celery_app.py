@@ -27,6 +27,8 @@ TASK_MODULES = [
     "workers.tasks.rewards",
     "workers.tasks.train",
     "workers.tasks.evaluate",
+    "workers.tasks.export",
+    "workers.tasks.render",
 ]
 
 

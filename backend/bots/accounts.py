@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 
@@ -103,7 +104,10 @@ def ensure_bot_users(
         return wanted
     workers = max(1, min(os.cpu_count() or 1, 8))
     chunks = [missing[k::workers] for k in range(workers)]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # Spawned, not forked: a forked child inherits the caller's open sockets (a Celery
+    # client's Redis connection) and its after-fork cleanup can block on them forever.
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=spawn) as pool:
         futures = [
             pool.submit(_create_users, database_url, secret_key, chunk, role) for chunk in chunks
         ]

@@ -27,12 +27,13 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import httpx
 import numpy as np
 
 from backend.bots import accounts, runner
+from sim_fleet import bus
 from sim_fleet.bench import cpu_seconds, machine_probe_us
 
 STOP_GRACE_S = 15.0
@@ -64,6 +65,8 @@ class PrivateStack:
     url: str = ""
     database_url: str = ""
     redis_url: str = ""
+    argv: dict[str, list[str]] = field(default_factory=dict)
+    redis_port: int = 0
 
     def start(self) -> None:
         from backend import migrate
@@ -72,6 +75,7 @@ class PrivateStack:
         from backend.seed import seed_tasks
 
         redis_port, api_port = free_port(), free_port()
+        self.redis_port = redis_port
         self.processes["redis"] = start_redis_server(redis_port, self.root / "redis")
         self.database_url = f"sqlite:///{self.root / 'dfactory.db'}"
         self.redis_url = f"redis://127.0.0.1:{redis_port}/0"
@@ -80,15 +84,6 @@ class PrivateStack:
         for db in session_scope(make_session_factory(engine)):
             seed_tasks(db)
         engine.dispose()
-        env = {
-            **os.environ,
-            "DFACTORY_DATABASE_URL": self.database_url,
-            "DFACTORY_REDIS_URL": self.redis_url,
-            "DFACTORY_STORAGE_DIR": str(self.root / "storage"),
-            "DFACTORY_SECRET_KEY": self.secret_key,
-            "DFACTORY_ENVIRONMENT": "development",
-        }
-        cli = [sys.executable, "-m", "backend.cli"]
         children = [("api", ["api", "--port", str(api_port)])]
         per_shard = split_robots(self.robots, self.shards) if self.robots else []
         for shard, robots in enumerate(per_shard):
@@ -97,12 +92,55 @@ class PrivateStack:
                 args += ["--control-hz", str(self.control_hz)]
             children.append((f"fleet{shard}", args))
         for name, args in children:
-            log = open(self.root / f"{name}.log", "wb")  # noqa: SIM115 - the child owns it
-            self.processes[name] = subprocess.Popen(
-                [*cli, *args], env=env, stdout=log, stderr=log, start_new_session=True
-            )
-            log.close()
+            self.spawn(name, args)
         self.url = f"http://127.0.0.1:{api_port}"
+
+    def env(self) -> dict[str, str]:
+        """The environment of the stack's ``dfactory`` children."""
+        return {
+            **os.environ,
+            "DFACTORY_DATABASE_URL": self.database_url,
+            "DFACTORY_REDIS_URL": self.redis_url,
+            "DFACTORY_STORAGE_DIR": str(self.root / "storage"),
+            "DFACTORY_SECRET_KEY": self.secret_key,
+            "DFACTORY_ENVIRONMENT": "development",
+        }
+
+    def spawn(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
+        """Start ``dfactory <args>`` as the child `name`, in its own process group, logged
+        (appended) to ``<name>.log``; `restart` starts it again the same way."""
+        self.argv[name] = list(args)
+        log = open(self.root / f"{name}.log", "ab")  # noqa: SIM115 - the child owns it
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "backend.cli", *args],
+            env=self.env(),
+            stdout=log,
+            stderr=log,
+            start_new_session=True,
+        )
+        log.close()
+        self.processes[name] = proc
+        return proc
+
+    def restart(self, name: str) -> subprocess.Popen[bytes]:
+        """Start the child `name` again, as ``dfactory up`` restarts one that died: what is
+        left of its process group (a Celery pool, a shard's recorder) is killed first.
+        Redis comes back on the same port with the same append-only file.
+
+        Raises:
+            KeyError: no child of that name.
+            RuntimeError: Redis did not start again.
+        """
+        from backend.kit.redis import start_redis_server
+
+        old = self.processes[name]
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(old.pid, signal.SIGKILL)
+        old.wait()
+        if name == "redis":
+            self.processes[name] = start_redis_server(self.redis_port, self.root / "redis")
+            return self.processes[name]
+        return self.spawn(name, self.argv[name])
 
     def wait_until_ready(self, timeout_s: float = HEALTH_TIMEOUT_S) -> None:
         """Return once the API answers and every robot (if there are any) is online.
@@ -130,9 +168,11 @@ class PrivateStack:
         return path.read_text(errors="replace")[-tail_chars:] if path.exists() else ""
 
     def stop(self) -> None:
-        """SIGTERM every process group (fleet and API first, Redis last), then SIGKILL."""
+        """SIGTERM every process group (those added by `spawn` and the fleet first, then the
+        API, Redis last), then SIGKILL."""
         fleets = [name for name in self.processes if name.startswith("fleet")]
-        for name in (*fleets, "api", "redis"):
+        others = [n for n in self.processes if n not in {*fleets, "api", "redis"}]
+        for name in (*others, *fleets, "api", "redis"):
             proc = self.processes.get(name)
             if proc is None:
                 continue
@@ -151,12 +191,13 @@ class PrivateStack:
             proc.wait()
 
 
-class ShardTimingSampler:
-    """Reads the shard's timing from ``fleet:shards`` once a second while the bots drive.
+class HeartbeatSampler:
+    """Reads a Redis hash of per-process heartbeats (a stats object per field, with
+    ``heartbeat_at``) once a second in a thread and keeps each new period's stats that
+    `keep` accepts, in ``samples``."""
 
-    The shard reports percentiles over each heartbeat period; the summary is the median of
-    every period's value, so the run's start and wind-down do not dominate it.
-    """
+    key = ""
+    thread_name = "heartbeat-sampler"
 
     def __init__(self, redis_url: str) -> None:
         import redis
@@ -164,9 +205,12 @@ class ShardTimingSampler:
         self.client = redis.Redis.from_url(redis_url)
         self.samples: list[dict[str, Any]] = []
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="shard-timing", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=self.thread_name, daemon=True)
 
-    def __enter__(self) -> ShardTimingSampler:
+    def keep(self, stats: dict[str, Any]) -> bool:
+        return True
+
+    def __enter__(self) -> Self:
         self._thread.start()
         return self
 
@@ -179,16 +223,29 @@ class ShardTimingSampler:
         import orjson
         import redis
 
-        from sim_fleet import bus
-
         last_heartbeat: dict[Any, float] = {}
         while not self._stop.wait(1.0):
             with contextlib.suppress(redis.RedisError, ValueError):
-                for shard, raw in self.client.hgetall(bus.SHARDS_KEY).items():  # type: ignore[union-attr]
-                    status = orjson.loads(raw)
-                    if status.get("heartbeat_at") != last_heartbeat.get(shard) and status["driven"]:
-                        last_heartbeat[shard] = status["heartbeat_at"]
-                        self.samples.append(status)
+                for field_name, raw in self.client.hgetall(self.key).items():  # type: ignore[union-attr]
+                    stats = orjson.loads(raw)
+                    if stats.get("heartbeat_at") != last_heartbeat.get(field_name):
+                        last_heartbeat[field_name] = stats.get("heartbeat_at")
+                        if self.keep(stats):
+                            self.samples.append(stats)
+
+
+class ShardTimingSampler(HeartbeatSampler):
+    """Reads the shard's timing from ``fleet:shards`` once a second while the bots drive.
+
+    The shard reports percentiles over each heartbeat period; the summary is the median of
+    every period's value, so the run's start and wind-down do not dominate it.
+    """
+
+    key = bus.SHARDS_KEY
+    thread_name = "shard-timing"
+
+    def keep(self, stats: dict[str, Any]) -> bool:
+        return bool(stats.get("driven"))
 
     def summary(self) -> dict[str, Any]:
         """``fleet_<name>`` = the median over the sampled periods of every shard, for every
@@ -300,6 +357,10 @@ def run_teleop_benchmark(
             # Everything the machine did meanwhile: other processes and the kernel's loopback
             # network work compete for the same cores.
             cpu["cpu_cores_machine"] = round((machine_busy_s() - machine_before) / wall, 2)
+            # The platform (API + fleet + Redis) scaled to 100 sessions: the figure to compare
+            # between runs and, divided by the probe, between machines.
+            platform = cpu["cpu_cores_redis"] + cpu["cpu_cores_api"] + cpu["cpu_cores_fleet"]
+            cpu["platform_cpu_cores_per_100_sessions"] = round(platform * 100 / sessions, 2)
             cpu.update(sampler.summary())
         finally:
             stack.stop()

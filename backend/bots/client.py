@@ -40,6 +40,10 @@ LISTING_WAIT_S = 5.0
 LEAVE_TIMEOUT_S = 10.0
 # Many bots logging in from one address meet the API's login limits (429, 503): wait as told.
 LOGIN_RETRY_S = 180.0
+# A session that drops (the API restarting, a shard that stopped under the robot) is opened
+# again after RECONNECT_DELAY_S, at most RECONNECT_TRIES times per bot: the bot queues again.
+RECONNECT_TRIES = 30
+RECONNECT_DELAY_S = 1.0
 DRIVEN_STATES = ("teleop", "hold")
 
 
@@ -81,6 +85,7 @@ class BotReport:
         registration_delays_s: per registered episode, the time from sending ``finish`` to
             the server's ``episode`` ``finished`` message (sent once the registry row is
             committed) in [s].
+        reconnects: sessions opened again after one dropped.
     """
 
     username: str
@@ -94,6 +99,7 @@ class BotReport:
     errors: list[str] = field(default_factory=list)
     driving_s: float = 0.0
     registration_delays_s: list[float] = field(default_factory=list)
+    reconnects: int = 0
 
 
 class BotClient:
@@ -142,6 +148,9 @@ class BotClient:
         self._finish_sent_at: dict[str, float] = {}
         self._registered_at: dict[str, float] = {}
         self._ws: ClientConnection | None = None
+        self._limit: float | None = None
+        self._number = 0
+        self._done_ids: set[str] = set()
 
     # ------------------------------------------------------------------ public
 
@@ -156,7 +165,9 @@ class BotClient:
                 base_url=self.base_url, timeout=30.0, verify=_tls_context()
             ) as http:
                 headers = await self._authenticate(http)
-                await self._session(headers)
+                if self.duration_s is not None:
+                    self._limit = time.monotonic() + self.duration_s
+                await self._sessions(headers)
                 await self._check_registered(http, headers, registry_checks)
         except BotError as exc:
             self.report.errors.append(str(exc))
@@ -213,6 +224,24 @@ class BotClient:
                 await asyncio.sleep(1.0)
 
     # ------------------------------------------------------------------ WebSocket
+
+    async def _sessions(self, headers: dict[str, str]) -> None:
+        """Sessions until the bot is done; one that drops is opened again (a bounded number
+        of times, see `RECONNECT_TRIES`) while the bot's time is not up."""
+        while True:
+            self._state = None
+            self._assigned.clear()
+            self._left.clear()
+            try:
+                await self._session(headers)
+                return
+            except (OSError, ConnectionClosed, BotError) as exc:
+                over = self._limit is not None and time.monotonic() >= self._limit
+                if over or self.report.reconnects >= RECONNECT_TRIES:
+                    raise
+                self.report.errors.append(f"session dropped, queueing again: {exc}")
+                self.report.reconnects += 1
+                await asyncio.sleep(RECONNECT_DELAY_S)
 
     async def _session(self, headers: dict[str, str]) -> None:
         url = "ws" + self.base_url.removeprefix("http") + "/api/teleop/ws"
@@ -302,11 +331,10 @@ class BotClient:
     # ------------------------------------------------------------------ episodes
 
     async def _drive(self) -> None:
-        limit = None if self.duration_s is None else time.monotonic() + self.duration_s
-        done_ids: set[str] = set()
+        limit = self._limit
+        done_ids = self._done_ids
         driving_since: float | None = None
-        number = 0
-        while self.episodes is None or number < self.episodes:
+        while self.episodes is None or self._number < self.episodes:
             try:
                 # Without a time limit a bot waits in the queue as long as it takes.
                 timeout = None if limit is None else limit - time.monotonic()
@@ -318,14 +346,14 @@ class BotClient:
             driving_since = driving_since or time.monotonic()
             await self._send({"type": "start"})
             episode_id = await self._wait_for_episode(done_ids)
-            pilot = Pilot(self.task, self.style, np.random.default_rng([self.seed, number]))
+            pilot = Pilot(self.task, self.style, np.random.default_rng([self.seed, self._number]))
             outcome = await self._drive_episode(episode_id, pilot, limit)
             done_ids.add(episode_id)
             if outcome is None:  # the robot was taken away: queue again
                 await self._send({"type": "join", "tasks": [self.task]})
             else:
                 self.report.finished.append((episode_id, outcome))
-            number += 1
+            self._number += 1
             self.report.driving_s = time.monotonic() - driving_since
 
     async def _wait_for_episode(self, done_ids: set[str]) -> str:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from backend.bots import accounts
-from backend.bots.client import Credentials
+from backend.bots.client import RECONNECT_DELAY_S, RECONNECT_TRIES, Credentials
 from backend.bots.labeler import KINDS, LabelerBot, LabelerReport
 from backend.bots.labeler_noise import quality_band, sample_noise
 from backend.bots.runner import _event_loop_runner
@@ -71,7 +71,25 @@ async def run_labelers(
 
     async def arrive(k: int, bot: LabelerBot) -> LabelerReport:
         await asyncio.sleep(k * arrival_interval_s)
-        return await bot.run()
+        report = await bot.run()
+        if duration_s is None:
+            return report
+        # A bot stopped by a failed request (the API restarting) starts again for what is
+        # left of its shift, at most RECONNECT_TRIES times; its report adds up.
+        deadline = time.monotonic() + duration_s - k * arrival_interval_s
+        for _ in range(RECONNECT_TRIES):
+            if len(report.errors) == 0 or time.monotonic() >= deadline - RECONNECT_DELAY_S:
+                break
+            errors = len(report.errors)
+            await asyncio.sleep(RECONNECT_DELAY_S)
+            bot.duration_s = max(0.0, deadline - time.monotonic())
+            stored = dict(report.stored or {})
+            report = await bot.run()
+            if report.stored is not None:
+                report.stored = {k: stored.get(k, 0) + n for k, n in report.stored.items()}
+            if len(report.errors) == errors:
+                break  # the last run ended without a failure
+        return report
 
     return list(await asyncio.gather(*(arrive(k, bot) for k, bot in enumerate(bots))))
 

@@ -12,14 +12,18 @@ from backend.kit.schemas import DbId, IsoDatetime, ReadSchema, WriteSchema
 from workers.vn import VNInputError, VNParams
 
 VN_FIELDS = tuple(f.name for f in dataclasses.fields(VNParams))
+EpisodeModeName = Literal["teleop", "policy", "supervised"]
+# Demonstrations and corrections; a policy's own episodes are not demonstrations.
+DEFAULT_MODES: tuple[EpisodeModeName, ...] = ("teleop", "supervised")
 
 
 class VNJobParams(WriteSchema):
     """``params`` of a ``velocity_normalization`` job.
 
-    The episodes are the finished or recovered episodes of ``task`` that have a file and
-    match every filter given; ``episode_ids`` alone picks them by id. They are resolved when
-    the job is submitted, so the job, and any re-run of it, reads exactly those episodes.
+    The episodes are the finished or recovered episodes of ``task`` that have a file, were
+    recorded in one of ``modes`` and match every filter given; ``episode_ids`` alone picks
+    them by id. They are resolved when the job is submitted, so the job, and any re-run of
+    it, reads exactly those episodes.
     The reward artifact is resolved then too (``reward_artifact_id``, None when the task has
     none).
     """
@@ -33,6 +37,14 @@ class VNJobParams(WriteSchema):
     started_after: IsoDatetime | None = Field(default=None, description="naive means UTC")
     started_before: IsoDatetime | None = Field(default=None, description="naive means UTC")
     limit: int | None = Field(default=None, ge=1, le=100_000, description="first N by start")
+    modes: list[EpisodeModeName] = Field(
+        default_factory=lambda: list(DEFAULT_MODES),
+        min_length=1,
+        max_length=3,
+        description="episode modes to include: teleop (demonstrations), supervised (policy "
+        "episodes a supervisor corrected), policy (the policy alone; not demonstrations, "
+        "left out by default)",
+    )
     vn: dict[str, Any] = Field(
         default_factory=dict,
         validate_default=True,
@@ -50,6 +62,11 @@ class VNJobParams(WriteSchema):
         description="the rewards artifact (of the task, at its recorded frames) whose "
         "reward and reward_prog the frames get; default: the task's newest one",
     )
+
+    @field_validator("modes")
+    @classmethod
+    def _unique_modes(cls, value: list[str]) -> list[str]:
+        return list(dict.fromkeys(value))
 
     @field_validator("started_after", "started_before")
     @classmethod

@@ -22,7 +22,8 @@ _FILTERS = ("tutor_id", "robot_id", "outcome", "started_after", "started_before"
 
 
 def prepare_vn_params(db: Session, params: VNJobParams) -> dict[str, Any]:
-    """Check a VN job's task and episode filter and resolve the filter to episode ids.
+    """Check a VN job's task and episode filter and resolve the filter to episode ids
+    (of the episodes recorded in one of ``params.modes``).
 
     Returns the params to store on the job: the request with defaults filled in,
     ``task_id``, a dataset ``name``, ``episode_ids`` in start order and the
@@ -37,6 +38,7 @@ def prepare_vn_params(db: Session, params: VNJobParams) -> dict[str, Any]:
         Episode.status.in_(USABLE_STATUSES),
         Episode.deleted_at.is_(None),
         Episode.file_path.is_not(None),
+        Episode.mode.in_(params.modes),
     )
     if params.episode_ids is not None:
         query = query.where(Episode.id.in_(params.episode_ids))
@@ -52,7 +54,10 @@ def prepare_vn_params(db: Session, params: VNJobParams) -> dict[str, Any]:
     )
     query = query.order_by(Episode.started_at, Episode.id).limit(params.limit)
     episode_ids = list(db.scalars(query))
-    usable = f"finished or recovered episodes of task {task.name!r} that have a file"
+    usable = (
+        f"finished or recovered episodes of task {task.name!r} that have a file "
+        f"and mode {' or '.join(params.modes)}"
+    )
     only_ids = all(getattr(params, name) is None for name in _FILTERS)
     if params.episode_ids is not None and only_ids:
         missing = sorted(set(params.episode_ids) - set(episode_ids))
@@ -62,7 +67,7 @@ def prepare_vn_params(db: Session, params: VNJobParams) -> dict[str, Any]:
                 detail={"field": "params.episode_ids", "missing": missing[:100]},
             )
     if not episode_ids:
-        given = params.model_dump(mode="json", include={"episode_ids", *_FILTERS})
+        given = params.model_dump(mode="json", include={"episode_ids", "modes", *_FILTERS})
         raise InvalidInput(
             f"the episode filter matches none of the {usable}",
             detail={"filter": {k: v for k, v in given.items() if v is not None}},

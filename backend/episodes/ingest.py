@@ -25,6 +25,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from backend.episodes.models import Episode, EpisodeStatus, SubtaskMarker
 from backend.fleet.service import ensure_robot, get_task_by_name, record_fault
 from backend.kit.errors import NotFound
+from backend.supervision import service as supervision
 from sim_fleet import bus
 
 log = logging.getLogger("dfactory.episodes")
@@ -114,6 +115,9 @@ def apply_event(db: Session, storage_dir: Path, kind: str, body: dict[str, Any])
         reason = str(body.get("reason") or "fault without a reason")
         record_fault(db, robot_id, _shard_of(robot_id), at, reason)
         return None
+    if kind in supervision.EVENT_KINDS:
+        supervision.apply_event(db, kind, body)
+        return None
     if kind not in ("episode_started", "episode_finished", "episode_recovered"):
         return None
     episode_id = str(body["episode_id"])
@@ -149,6 +153,7 @@ def apply_event(db: Session, storage_dir: Path, kind: str, body: dict[str, Any])
         episode.started_at + dt.timedelta(seconds=float(duration)) if duration else None
     )
     episode.summary = _summary(storage_dir, episode.file_path, body)
+    supervision.episode_ended(db, episode_id)
     db.execute(delete(SubtaskMarker).where(SubtaskMarker.episode_id == episode_id))
     for k, marker in enumerate(body.get("subtask_markers", [])):
         db.add(

@@ -1,4 +1,4 @@
-"""Episode endpoints: search, detail, download, soft delete and trim."""
+"""Episode endpoints: search, detail, download, rendered videos, soft delete and trim."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from backend.auth.dependencies import AdminOnly, AnyUser
 from backend.auth.models import Role
 from backend.dependencies import SessionDep, SettingsDep
 from backend.episodes import service
-from backend.episodes.schemas import EpisodePublic, EpisodesPublic, EpisodeTrim
+from backend.episodes.schemas import CameraName, EpisodePublic, EpisodesPublic, EpisodeTrim
 from backend.kit.errors import Forbidden, NotFound
 from backend.kit.pagination import PageParams, page_params
 from backend.kit.schemas import DbId, IsoDatetime
@@ -83,10 +83,15 @@ def _visible(principal: AnyUser, episode_tutor: int | None, episode_id: str) -> 
 
 
 @router.get("/episodes/{episode_id}", response_model=EpisodePublic)
-def get_episode(episode_id: str, principal: AnyUser, db: SessionDep) -> EpisodePublic:
+def get_episode(
+    episode_id: str, principal: AnyUser, db: SessionDep, settings: SettingsDep
+) -> EpisodePublic:
+    """The episode, with ``videos`` (camera → URL) once a render job has rendered it."""
     episode, _ = service.get_episode(db, episode_id)
     _visible(principal, episode.tutor_id, episode_id)
-    return service.episode_public(db, episode_id)
+    public = service.episode_public(db, episode_id)
+    public.videos = service.episode_videos(settings.artifacts_dir, episode_id)
+    return public
 
 
 @router.get("/episodes/{episode_id}/file", response_class=FileResponse)
@@ -103,6 +108,22 @@ def download_episode(
         filename=f"{episode.id}.mcap",
         headers={"X-Checksum-SHA256": episode.sha256 or ""},
     )
+
+
+@router.get(
+    "/episodes/{episode_id}/videos/{camera}",
+    response_class=FileResponse,
+    responses={200: {"content": {"video/mp4": {}}, "description": "the rendered MP4"}},
+)
+def stream_video(
+    episode_id: str, camera: CameraName, principal: AnyUser, db: SessionDep, settings: SettingsDep
+) -> FileResponse:
+    """A camera of the episode rendered by a render job, as MP4 (byte ranges served, so a
+    browser can seek). 404 until that camera has been rendered."""
+    episode, _ = service.get_episode(db, episode_id)
+    _visible(principal, episode.tutor_id, episode_id)
+    path = service.video_file(settings.artifacts_dir, episode, camera)
+    return FileResponse(path, media_type="video/mp4", filename=f"{episode.id}-{camera}.mp4")
 
 
 @router.delete("/episodes/{episode_id}", response_model=EpisodePublic)

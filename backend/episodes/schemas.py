@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any
+from typing import Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from backend.kit.schemas import ReadSchema, WriteSchema
 
@@ -40,6 +40,10 @@ class EpisodePublic(ReadSchema):
     trim_end_s: float | None
     deleted: bool
     download_url: str | None
+    videos: dict[str, str] = Field(
+        default_factory=dict,
+        description="camera → URL of its rendered MP4 (a render job); on the detail only",
+    )
 
 
 class EpisodesPublic(ReadSchema):
@@ -56,3 +60,28 @@ class EpisodeTrim(WriteSchema):
         if self.end_s <= self.start_s:
             raise ValueError("end_s must be greater than start_s")
         return self
+
+
+# The cameras of the Sonny model (`sim_fleet.robot.model.CAMERA_NAMES`).
+CameraName = Literal["head_cam", "left_wrist_cam", "right_wrist_cam"]
+CAMERAS: tuple[CameraName, ...] = ("head_cam", "left_wrist_cam", "right_wrist_cam")
+
+
+class RenderJobParams(WriteSchema):
+    """``params`` of a ``render`` job: an episode's cameras rendered from its recorded
+    states to MP4 at ``fps`` [Hz] and ``width``×``height`` [px]."""
+
+    episode_id: str = Field(min_length=1, max_length=64)
+    cameras: list[CameraName] = Field(
+        default_factory=lambda: list(CAMERAS),
+        min_length=1,
+        max_length=3,
+    )
+    fps: int = Field(default=10, ge=1, le=30, description="video frame rate [Hz]")
+    width: int = Field(default=320, ge=16, le=640, multiple_of=2, description="[px], even")
+    height: int = Field(default=240, ge=16, le=640, multiple_of=2, description="[px], even")
+
+    @field_validator("cameras")
+    @classmethod
+    def _distinct(cls, cameras: list[CameraName]) -> list[CameraName]:
+        return list(dict.fromkeys(cameras))

@@ -1,4 +1,5 @@
-"""Episode queries: filtered listing, detail and the file a download may serve."""
+"""Episode queries: filtered listing, detail, the file a download may serve, and the
+rendered videos (`render` jobs: submission and the files they leave)."""
 
 from __future__ import annotations
 
@@ -12,11 +13,18 @@ from sqlalchemy.orm import Session
 
 from backend.db import utcnow
 from backend.episodes.models import Episode, SubtaskMarker
-from backend.episodes.schemas import EpisodePublic, SubtaskMarkerPublic
+from backend.episodes.schemas import (
+    CAMERAS,
+    EpisodePublic,
+    RenderJobParams,
+    SubtaskMarkerPublic,
+)
 from backend.fleet.models import Task
 from backend.kit.errors import InvalidInput, NotFound
 
 AnySelect = TypeVar("AnySelect", bound="Select[*tuple[Any, ...]]")
+# Rendered videos live in {artifacts_dir}/renders/{episode_id}/{camera}.mp4.
+RENDERS_SUBDIR = "renders"
 
 
 @dataclass(frozen=True)
@@ -173,3 +181,61 @@ def trim(db: Session, episode: Episode, start_s: float, end_s: float) -> None:
         )
     episode.trim_start_s, episode.trim_end_s = start_s, end_s
     db.flush()
+
+
+def video_url(episode_id: str, camera: str) -> str:
+    return f"/api/episodes/{episode_id}/videos/{camera}"
+
+
+def _renders_dir(artifacts_dir: Path, episode_id: str) -> Path | None:
+    root = (artifacts_dir / RENDERS_SUBDIR).resolve()
+    folder = (root / episode_id).resolve()
+    return folder if folder.parent == root else None
+
+
+def episode_videos(artifacts_dir: Path, episode_id: str) -> dict[str, str]:
+    """Camera → URL of each rendered video of the episode (empty when none)."""
+    folder = _renders_dir(artifacts_dir, episode_id)
+    if folder is None:
+        return {}
+    return {
+        camera: video_url(episode_id, camera)
+        for camera in CAMERAS
+        if (folder / f"{camera}.mp4").is_file()
+    }
+
+
+def video_file(artifacts_dir: Path, episode: Episode, camera: str) -> Path:
+    """The rendered MP4 of ``camera``.
+
+    Raises:
+        NotFound: that camera of the episode has not been rendered (submit a render job).
+    """
+    folder = _renders_dir(artifacts_dir, episode.id)
+    path = folder / f"{camera}.mp4" if folder is not None else None
+    if path is None or not path.is_file():
+        raise NotFound(
+            f"episode {episode.id} has no {camera} video; render it with a render job",
+            detail={"expected": f"one of {sorted(episode_videos(artifacts_dir, episode.id))}"},
+        )
+    return path
+
+
+def prepare_render_params(db: Session, params: RenderJobParams) -> dict[str, Any]:
+    """What a render job's row stores. Raises NotFound (no such episode) or InvalidInput
+    (the episode has no file yet)."""
+    episode, _task = get_episode(db, params.episode_id)
+    if not episode.file_path:
+        raise InvalidInput(
+            f"episode {episode.id} has no file (status {episode.status}); "
+            "render it once it has finished",
+            detail={"expected": "an episode with a recorded file"},
+        )
+    return {
+        "episode_id": episode.id,
+        "file_path": episode.file_path,
+        "cameras": list(params.cameras),
+        "fps": params.fps,
+        "width": params.width,
+        "height": params.height,
+    }

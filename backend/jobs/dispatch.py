@@ -27,6 +27,8 @@ TASK_NAMES: dict[JobKind, str] = {
     JobKind.rating_refit: "dfactory.jobs.rating_refit",
     JobKind.train: "dfactory.jobs.train",
     JobKind.evaluate: "dfactory.jobs.evaluate",
+    JobKind.export_lerobot: "dfactory.jobs.export_lerobot",
+    JobKind.render: "dfactory.jobs.render",
 }
 JOB_QUEUE = "dfactory"
 

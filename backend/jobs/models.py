@@ -24,6 +24,8 @@ class JobKind(enum.StrEnum):
     rating_refit = "rating_refit"
     train = "train"
     evaluate = "evaluate"
+    export_lerobot = "export_lerobot"
+    render = "render"
 
 
 class JobStatus(enum.StrEnum):

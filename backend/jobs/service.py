@@ -13,6 +13,10 @@ from backend.auth.models import User
 from backend.datasets import service as datasets_service
 from backend.datasets.schemas import VNJobParams
 from backend.db import utcnow
+from backend.episodes.schemas import RenderJobParams
+from backend.episodes.service import prepare_render_params
+from backend.exports.schemas import ExportLeRobotParams
+from backend.exports.service import prepare_export_params
 from backend.jobs.dispatch import send_after_commit
 from backend.jobs.errors import JobNotFound
 from backend.jobs.models import Job, JobKind, JobStatus
@@ -30,6 +34,8 @@ PARAM_SCHEMAS: dict[JobKind, type[BaseModel]] = {
     JobKind.rating_refit: RatingRefitParams,
     JobKind.train: TrainJobParams,
     JobKind.evaluate: EvaluateJobParams,
+    JobKind.export_lerobot: ExportLeRobotParams,
+    JobKind.render: RenderJobParams,
 }
 
 
@@ -72,6 +78,12 @@ def prepare_params(db: Session, kind: JobKind, params: dict[str, Any]) -> dict[s
     if kind is JobKind.evaluate:
         assert isinstance(parsed, EvaluateJobParams)
         return prepare_evaluate_params(db, parsed)
+    if kind is JobKind.export_lerobot:
+        assert isinstance(parsed, ExportLeRobotParams)
+        return prepare_export_params(db, parsed)
+    if kind is JobKind.render:
+        assert isinstance(parsed, RenderJobParams)
+        return prepare_render_params(db, parsed)
     raise AssertionError(f"no preparation for job kind {kind!r}")  # pragma: no cover
 
 

@@ -273,8 +273,11 @@ def _authenticate(app: Any, websocket: WebSocket) -> Credential:
     with app.state.session_factory() as db:
         principal = resolve_principal(db, websocket, check_csrf=False)
         roles = principal.user.roles
-        if Role.tutor.value not in roles and Role.admin.value not in roles:
-            raise PermissionError("the tutor socket needs the tutor role")
+        # Supervisors drive the robots they take over (`backend.supervision`) through it.
+        if not {Role.tutor.value, Role.supervisor.value, Role.admin.value} & set(roles):
+            raise PermissionError(
+                "the tutor socket needs the tutor role (or supervisor, to drive a robot taken over)"
+            )
         db.commit()
         return principal.credential
 

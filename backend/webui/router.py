@@ -32,6 +32,24 @@ def teleop() -> FileResponse:
     return _page("teleop.html")
 
 
+@router.get("/supervise")
+def supervise() -> FileResponse:
+    """Deployed robots live, needs-help alerts, take over and hand back (supervisors)."""
+    return _page("supervise.html")
+
+
+@router.get("/admin")
+def admin_dashboard() -> FileResponse:
+    """The factory at a glance: fleet, throughput, queue, people, jobs, labeling (admins)."""
+    return _page("admin.html")
+
+
+@router.get("/users")
+def users() -> FileResponse:
+    """Users: create accounts, change roles, deactivate, list and revoke API tokens (admins)."""
+    return _page("users.html")
+
+
 @router.get("/robots")
 def robots() -> FileResponse:
     """The fleet for supervisors, each robot with a link to its read-only view."""

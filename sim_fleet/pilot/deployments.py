@@ -42,6 +42,8 @@ class Deployment:
         runner: the runner holding the robot ("" when none).
         lease_until: Unix time in [s] when the runner's claim lapses (0 when none).
         deployed_at: Unix time in [s] of the deploy.
+        paused_by: the supervisor (user id) who has taken the robot over, None otherwise;
+            the runner keeps its lease but sends the robot nothing while it is set.
     """
 
     policy_id: str
@@ -52,6 +54,7 @@ class Deployment:
     runner: str = ""
     lease_until: float = 0.0
     deployed_at: float = 0.0
+    paused_by: int | None = None
 
     def encode(self) -> bytes:
         return orjson.dumps(asdict(self))
@@ -68,6 +71,7 @@ class Deployment:
             runner=str(data.get("runner") or ""),
             lease_until=float(data.get("lease_until") or 0.0),
             deployed_at=float(data.get("deployed_at") or 0.0),
+            paused_by=int(data["paused_by"]) if data.get("paused_by") else None,
         )
 
     @property
@@ -157,6 +161,26 @@ def claim(client: Any, runner: str, capacity: int, lease_s: float = LEASE_S) -> 
     """Renew ``runner``'s leases and claim free robots up to ``capacity``; the robots held."""
     held = client.eval(_CLAIM, 1, DEPLOYMENTS_KEY, runner, repr(time.time()), lease_s, capacity)
     return sorted(r.decode() if isinstance(r, bytes) else str(r) for r in held or [])
+
+
+# Set or clear a robot's ``paused_by``; false when the robot is not deployed.
+# KEYS: the table, the robot. ARGV: the supervisor's user id, or "" to clear it.
+_PAUSE = """
+local raw = redis.call('HGET', KEYS[1], KEYS[2])
+if not raw then return false end
+local d = cjson.decode(raw)
+if ARGV[1] == '' then d.paused_by = nil else d.paused_by = tonumber(ARGV[1]) end
+redis.call('HSET', KEYS[1], KEYS[2], cjson.encode(d))
+return 1
+"""
+
+
+def set_paused(client: Any, robot_id: str, supervisor_id: int | None) -> bool:
+    """Pause the runner for ``robot_id`` (a supervisor took it over) or resume it (None).
+
+    Returns False when the robot is not deployed (nothing changed)."""
+    arg = "" if supervisor_id is None else str(supervisor_id)
+    return bool(client.eval(_PAUSE, 2, DEPLOYMENTS_KEY, robot_id, arg))
 
 
 def release_runner(client: Any, runner: str) -> None:

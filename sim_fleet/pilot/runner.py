@@ -308,6 +308,7 @@ class PilotRunner:
         state = robot.state
         return (
             state is not None
+            and robot.deployment.paused_by is None  # a supervisor has taken it over
             and state.get("state") in DRIVEN_STATES
             and state.get("episode_id") is not None
         )
@@ -349,6 +350,9 @@ class PilotRunner:
         for row, rid in enumerate(group.robots):
             robot = self.robots[rid]
             if not self._driven(robot):
+                # Taken over or between episodes: once driven again (after a hand-back), its
+                # row starts afresh from the state it is in then.
+                robot.episode_id = None
                 continue
             assert robot.state is not None
             if robot.state["episode_id"] != robot.episode_id:

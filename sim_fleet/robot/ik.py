@@ -39,39 +39,61 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
     return np.where(q[..., :1] < 0.0, -q, q)
 
 
+def _mat_to_candidates() -> tuple[np.ndarray, np.ndarray]:
+    """The four pivot candidates of `mat_to_quat` as a linear map of a rotation matrix.
+
+    Returns (A, b), (9, 16) and (16,): row-major matrix entries ``m`` give ``m @ A + b``,
+    the (4, 4) candidates flattened, where row k is the quaternion times 4 q_k.
+    """
+    entry = {f"m{r}{c}": 3 * r + c for r in range(3) for c in range(3)}
+
+    def linear(one: float = 0.0, **coefficients: float) -> np.ndarray:
+        column = np.zeros(10)
+        column[9] = one
+        for name, value in coefficients.items():
+            column[entry[name]] = value
+        return column
+
+    # Four times the squares of w, x, y, z.
+    d_w = linear(1.0, m00=1, m11=1, m22=1)
+    d_x = linear(1.0, m00=1, m11=-1, m22=-1)
+    d_y = linear(1.0, m00=-1, m11=1, m22=-1)
+    d_z = linear(1.0, m00=-1, m11=-1, m22=1)
+    s_w, s_x, s_y = linear(m21=1, m12=-1), linear(m02=1, m20=-1), linear(m10=1, m01=-1)
+    a_xy, a_xz, a_yz = linear(m01=1, m10=1), linear(m02=1, m20=1), linear(m12=1, m21=1)
+    rows = [
+        [d_w, s_w, s_x, s_y],
+        [s_w, d_x, a_xy, a_xz],
+        [s_x, a_xy, d_y, a_yz],
+        [s_y, a_xz, a_yz, d_z],
+    ]
+    table = np.stack([column for row in rows for column in row], axis=1)
+    return table[:9], table[9]
+
+
+_CANDIDATES_A, _CANDIDATES_B = _mat_to_candidates()
+_CANDIDATE_DIAG = np.array([0, 5, 10, 15])
+
+
 def mat_to_quat(mat: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotation matrices to (..., 4) unit quaternions with w >= 0.
 
     Shepperd's method: the largest of |w|, |x|, |y|, |z| comes from the diagonal and the others
     from off-diagonal sums and differences, which stays exact for half turns (w = 0), the
-    orientation of a gripper pointing straight down.
+    orientation of a gripper pointing straight down. All four candidates come from one matrix
+    product, so a batch of a few matrices costs about as little as one (the fleet converts
+    each group of robots it steps at once).
     """
-    m = mat
-    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    s_w = m[..., 2, 1] - m[..., 1, 2]
-    s_x = m[..., 0, 2] - m[..., 2, 0]
-    s_y = m[..., 1, 0] - m[..., 0, 1]
-    a_xy = m[..., 0, 1] + m[..., 1, 0]
-    a_xz = m[..., 0, 2] + m[..., 2, 0]
-    a_yz = m[..., 1, 2] + m[..., 2, 1]
-    # Four times the squares of w, x, y, z.
-    diag = np.stack(
-        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22],
-        axis=-1,
-    )
-    # Row k is the quaternion times 4 q_k, computed with q_k the pivot.
-    candidates = np.stack(
-        [
-            np.stack([diag[..., 0], s_w, s_x, s_y], axis=-1),
-            np.stack([s_w, diag[..., 1], a_xy, a_xz], axis=-1),
-            np.stack([s_x, a_xy, diag[..., 2], a_yz], axis=-1),
-            np.stack([s_y, a_xz, a_yz, diag[..., 3]], axis=-1),
-        ],
-        axis=-2,
-    )
-    pivot = np.argmax(diag, axis=-1)[..., None, None]
-    q = np.take_along_axis(candidates, pivot, axis=-2)[..., 0, :]
-    return quat_normalize(q)
+    mat = np.asarray(mat)
+    batch = mat.shape[:-2]
+    flat = mat.reshape(-1, 9)
+    candidates = flat @ _CANDIDATES_A + _CANDIDATES_B
+    pivot = np.argmax(candidates[:, _CANDIDATE_DIAG], axis=-1)
+    q = candidates.reshape(-1, 4, 4)[np.arange(len(flat)), pivot]
+    q /= np.maximum(np.sqrt(np.einsum("ij,ij->i", q, q)), _EPS)[:, None]
+    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)
+    dtype = np.float32 if mat.dtype == np.float32 else np.float64
+    return q.reshape(*batch, 4).astype(dtype, copy=False)
 
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:

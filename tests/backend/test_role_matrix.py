@@ -58,6 +58,9 @@ PUBLIC = {
     ("GET", "/teleop"),
     ("GET", "/robots"),
     ("GET", "/robots/{robot_id}"),
+    ("GET", "/supervise"),
+    ("GET", "/admin"),
+    ("GET", "/users"),
     ("GET", "/episodes"),
     ("GET", "/episodes/{episode_id}/replay"),
     ("GET", "/label"),
@@ -105,6 +108,7 @@ ROLES: dict[tuple[str, str], frozenset[Role]] = {
     ("GET", "/api/episodes"): SIGNED_IN,
     ("GET", "/api/episodes/{episode_id}"): SIGNED_IN,
     ("GET", "/api/episodes/{episode_id}/file"): SIGNED_IN,
+    ("GET", "/api/episodes/{episode_id}/videos/{camera}"): SIGNED_IN,
     ("DELETE", "/api/episodes/{episode_id}"): ADMINS,
     ("POST", "/api/episodes/{episode_id}/trim"): ADMINS,
     # Replays: the episode's own tutor and staff (the rule of the episode detail); the
@@ -157,6 +161,7 @@ ROLES: dict[tuple[str, str], frozenset[Role]] = {
     ("POST", "/api/jobs/{job_id}/cancel"): ADMINS,
     ("GET", "/api/datasets"): STAFF,
     ("GET", "/api/datasets/{dataset_id}"): STAFF,
+    ("GET", "/api/exports/{job_id}/download"): STAFF,
     # Policies: supervisors and admins read the registry and download checkpoints; admins
     # retire and upload.
     ("GET", "/api/policies"): SUPERVISORS,
@@ -169,13 +174,26 @@ ROLES: dict[tuple[str, str], frozenset[Role]] = {
     ("POST", "/api/policies/{policy_id}/deploy"): SUPERVISORS,
     ("POST", "/api/deployments/undeploy"): SUPERVISORS,
     ("GET", "/api/deployments"): SUPERVISORS,
+    # Supervision: supervisors and admins see alerts, take robots over and hand them back.
+    ("GET", "/api/alerts"): SUPERVISORS,
+    ("GET", "/api/supervision/robots"): SUPERVISORS,
+    ("GET", "/api/interventions"): SUPERVISORS,
+    ("POST", "/api/robots/{robot_id}/takeover"): SUPERVISORS,
+    ("POST", "/api/robots/{robot_id}/handback"): SUPERVISORS,
+    # Prometheus scrapes with an admin's API token.
+    ("GET", "/metrics"): ADMINS,
+    # The dashboard: the whole factory (people, jobs) for admins; throughput for those
+    # who run the fleet.
+    ("GET", "/api/admin/overview"): ADMINS,
+    ("GET", "/api/admin/throughput"): SUPERVISORS,
     # The 3D view: the robot's own tutor drives, supervisors and admins watch.
     ("GET", "/api/viewer/{robot_id}"): VIEWERS,
     ("GET", "/viewer/{robot_id}/"): VIEWERS,
 }
 
 SOCKETS: dict[str, frozenset[Role]] = {
-    "/api/teleop/ws": TUTORS,
+    # Supervisors drive the robots they take over through it.
+    "/api/teleop/ws": TUTORS_AND_SUPERVISORS,
     "/viewer/{robot_id}": VIEWERS,
 }
 

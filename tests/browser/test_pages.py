@@ -29,6 +29,9 @@ PAGES = (
     "/leaderboards",
     "/rewards",
     "/policies",
+    "/supervise",
+    "/admin",
+    "/users",
     "/docs",
     "/redoc",
 )
@@ -121,6 +124,7 @@ def test_each_role_lands_where_it_can_work_and_the_landing_page_links_it_all(
         "/rewards",
         "/leaderboards",
         "/policies",
+        "/supervise",
     ]
 
     admin = log_in(browser, api, "ann")
@@ -134,6 +138,9 @@ def test_each_role_lands_where_it_can_work_and_the_landing_page_links_it_all(
         "/rewards",
         "/leaderboards",
         "/policies",
+        "/supervise",
+        "/admin",
+        "/users",
         "/docs",
     ]
 

@@ -23,3 +23,7 @@ def test_bench_fleet_prints_the_shards_timing_and_the_machine_probe() -> None:
     assert 0 < report["cpu_cores_recorder"] < report["cpu_cores_used"], "the recorder wrote"
     before, after = report["machine_probe_us"]
     assert 0 < before < 1000 and 0 < after < 1000
+    # The ratio that travels between machines: the shard's CPU per robot tick over the bare
+    # step; a tick costs at least its own physics.
+    assert 0 < report["mujoco_us_per_robot_step"] < report["cpu_us_per_robot_tick"]
+    assert report["overhead_vs_bare_physics"] > 1.0

@@ -531,3 +531,38 @@ def test_shards_tick_on_one_grid_each_at_its_own_phase(
             assert min(abs(phase - tick_phase(number)), 1 - abs(phase - tick_phase(number))) < 0.02
         finally:
             other.close()
+
+
+def test_an_idle_robot_rests_with_its_state_published_and_moves_once_assigned(
+    shard: Shard, redis_client: redis.Redis
+) -> None:
+    rid = "s00-r001"
+    pubsub = _watch_states(redis_client, rid)
+    ticks_per_s = round(1.0 / shard.period_s)
+    for _ in range(ticks_per_s):  # the robot settles after its reset, then rests
+        shard.step_once()
+    _states(pubsub, 0.1)
+    changed, t0 = 0, shard.world.time_s(1)
+    for _ in range(ticks_per_s):
+        qpos = shard.world.datas[1].qpos.copy()
+        shard.step_once()
+        changed += not np.array_equal(shard.world.datas[1].qpos, qpos)
+    assert changed <= 1  # one settling step a second at most
+    assert shard.world.time_s(1) == pytest.approx(t0 + 1.0)
+    idle = _states(pubsub)
+    assert 4 <= len(idle) <= 6 and all(s["state"] == "idle" for s in idle)
+    assert idle[-1]["t_s"] > idle[0]["t_s"] and all(np.isfinite(idle[-1]["qpos"]))
+    # Assigned and driven: it steps on every tick from the first one.
+    _start(redis_client, shard, rid)
+    target = shard.world.frame(1).ee_pos + np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 0.0]])
+    _command(redis_client, rid, seq=1, session="S1", kind="target", pos=target.tolist())
+    time.sleep(0.01)
+    moved = 0
+    for _ in range(10):
+        qpos = shard.world.datas[1].qpos.copy()
+        shard.step_once()
+        moved += not np.array_equal(shard.world.datas[1].qpos, qpos)
+    driven = _states(pubsub)
+    pubsub.close()
+    assert moved == 10 and driven[-1]["state"] == "teleop" and driven[-1]["seq"] == 1
+    assert driven[-1]["ee_pos"][2] > idle[-1]["ee_pos"][2] + 0.005

@@ -124,3 +124,54 @@ def test_resting_objects_fall_asleep_and_cost_no_contacts() -> None:
     assert all(asleep)
     assert d.ncon == 0
     assert mujoco.mjtSleepState.mjS_ASLEEP.value in set(d.body_awake)
+
+
+def test_a_resting_robot_holds_exactly_while_its_clock_runs_and_then_steps_on() -> None:
+    world = World(2, control_hz=100.0)
+    world.reset(0, "pick_place", seed=1)
+    world.reset(1, "pick_place", seed=1)
+    world.set_pose_target(0, "left", world.frame(0).ee_pos[0] + [0.0, 0.0, 0.05])
+    before = world.frame(1)
+    for _ in range(20):
+        for _ in world.step_in_groups([[0], [1]], resting={1}):
+            pass
+    held = world.frame(1)
+    assert np.array_equal(held.qpos, before.qpos) and np.array_equal(held.ee_pos, before.ee_pos)
+    assert held.t_s == pytest.approx(0.2) and world.time_s(1) == pytest.approx(0.2)
+    # The robot stepped beside it moved; once awake the resting one follows a new target.
+    assert world.frame(0).ee_pos[0, 2] > before.ee_pos[0, 2] + 0.01
+    world.set_pose_target(1, "left", before.ee_pos[0] + [0.0, 0.0, 0.05])
+    for _ in range(20):
+        world.step()
+    awake = world.frame(1)
+    assert awake.ee_pos[0, 2] > before.ee_pos[0, 2] + 0.01 and awake.t_s == pytest.approx(0.4)
+    # Poses read at a tick boundary still match qpos after the rest.
+    d = world.datas[1]
+    mujoco.mj_kinematics(world.model, d)
+    assert np.allclose(d.site_xpos[world._site_slice], awake.ee_pos)
+
+
+def test_frames_read_in_groups_match_each_robots_physics_state() -> None:
+    world = World(4, control_hz=100.0)
+    for i in range(4):
+        world.reset(i, "pick_place", seed=i)
+    world.set_pose_target(1, "left", np.array([0.35, 0.3, 0.95]))
+    for _ in range(3):
+        for _group in world.step_in_groups([[2, 0], [3, 1]], resting={3}):
+            pass
+    site = world.model.site("left_grasp").id
+    for i, d in enumerate(world.datas):
+        frame = world.frame(i)
+        assert frame.t_s == d.time
+        np.testing.assert_array_equal(frame.qpos, d.qpos[: len(world.joint_names)])
+        np.testing.assert_array_equal(frame.qvel, d.qvel[: len(world.joint_names)])
+        np.testing.assert_array_equal(frame.ee_pos[0], d.site_xpos[site])
+        expected = np.zeros(4)
+        mujoco.mju_mat2Quat(expected, d.site_xmat[site])
+        expected *= np.sign(expected[0]) or 1.0
+        np.testing.assert_allclose(frame.ee_quat[0], expected, atol=1e-12)
+        assert (frame.ee_quat[:, 0] >= 0.0).all()
+    times, arrays = world.state_rows([1, 3])
+    assert times == [world.time_s(1), world.time_s(3)]
+    np.testing.assert_array_equal(arrays[0][5], world.frame(1).qpos.astype(np.float32))
+    assert all(a.flags.c_contiguous for a in arrays[1])

@@ -43,6 +43,7 @@ def register_episodes(
     *,
     started_at: dt.datetime = STARTED_AT,
     outcome: str = "success",
+    mode: str = "teleop",
 ) -> list[str]:
     """One finished ``episode`` row per file path (relative to the storage dir)."""
     ids = []
@@ -57,6 +58,7 @@ def register_episodes(
                 tutor_id=tutor.id,
                 status=EpisodeStatus.finished,
                 outcome=outcome,
+                mode=mode,
                 started_at=start,
                 ended_at=start + dt.timedelta(seconds=30),
                 file_path=path,

@@ -100,7 +100,7 @@ def test_dataset_frames_carry_objects_subtasks_and_the_reward_track(
     folder = _dataset_job(http, crew, settings, vn={"rate_hz": 10})
 
     manifest = json.loads((folder / "manifest.json").read_text())
-    assert manifest["format"] == "dfactory.vn_dataset/2"
+    assert manifest["format"] == "dfactory.vn_dataset/3"
     assert manifest["selection"] == "vn"
     assert manifest["tasks"] == [TASK]
     assert manifest["subtasks"] == list(get_task(TASK).subtasks)
@@ -127,6 +127,12 @@ def test_dataset_frames_carry_objects_subtasks_and_the_reward_track(
             recorded.object_quat[picked][:, order].reshape(-1, 16),
         )
         np.testing.assert_array_equal(rows["task_index"].to_numpy(), 0)
+        # Demonstrations: no supervisor drove any frame.
+        assert not np.asarray(rows["intervention"]).any()
+        assert (episodes[episode_id]["mode"], episodes[episode_id]["intervention_frames"]) == (
+            "teleop",
+            0,
+        )
         # The gripper action is the command the bot sent (0 while it holds the object, where
         # the fingers stall open at the object's width), not the opening.
         commanded = commanded_gripper(recorded)

@@ -5,6 +5,7 @@ export class ApiError extends Error {
     super(messageOf(status, body));
     this.status = status;
     this.code = body?.error?.code;
+    this.detail = body?.error?.detail; // e.g. the fields a 422 refused
   }
 }
 
@@ -81,8 +82,11 @@ export function destinations(user) {
   }
   if (hasRole(user, 'supervisor')) {
     out.push(['/policies', 'Policies', 'Policies: trained policies, their losses and evaluations']);
+    out.push(['/supervise', 'Supervise', 'Supervise: deployed robots live, alerts, take over and hand back']);
   }
   if (hasRole(user, 'admin')) {
+    out.push(['/admin', 'Admin', 'Admin: the factory at a glance, fleet, throughput, queue, people, jobs, labeling']);
+    out.push(['/users', 'Users', 'Users: create accounts, roles, deactivate, API tokens']);
     out.push(['/docs', 'API', 'API reference: every endpoint, try it from the page']);
   }
   return out;

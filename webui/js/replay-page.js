@@ -77,6 +77,33 @@ function wireCamera(player) {
   $('camera-card').hidden = false;
 }
 
+// The episode's rendered videos (a render job), kept on the replay's clock: played at its
+// speed while it plays, seeked to its frame while paused.
+function wireVideo(player, episode) {
+  const names = Object.keys(episode?.videos || {});
+  if (!names.length) return;
+  const select = $('video-camera');
+  const video = $('video');
+  for (const name of names) select.add(new Option(name, name));
+  const sync = () => {
+    const t = Math.max(0, player.currentTime - player.startTime);
+    video.playbackRate = player.speed;
+    if (player.playing && video.paused) video.play().catch(() => null);
+    if (!player.playing && !video.paused) video.pause();
+    if (Math.abs(video.currentTime - t) > (player.playing ? 0.25 : 0.04)) video.currentTime = t;
+  };
+  const load = (name) => {
+    video.addEventListener('loadedmetadata', sync, { once: true });
+    video.src = episode.videos[name];
+  };
+  select.addEventListener('change', () => { load(select.value); select.blur(); });
+  for (const type of ['timeupdate', 'play', 'pause', 'ratechange', 'seeked']) {
+    player.addEventListener(type, sync);
+  }
+  load(names[0]);
+  $('video-card').hidden = false;
+}
+
 async function main() {
   // The replay starts loading at once; signing in is checked alongside.
   const player = new ReplayPlayer($('stage'), { episodeId, blind });
@@ -99,6 +126,7 @@ async function main() {
   fillFacts(player.replay.header, episode);
   wireControls(player);
   wireCamera(player);
+  wireVideo(player, episode);
   // Not in blind replays: the reward would tell the comparison's answer.
   if (!blind) showRewardTrack(player, episodeId).catch(() => null);
 }

@@ -1,9 +1,12 @@
-// The fleet for supervisors: every robot, its state, and a link to its read-only 3D view.
+// The fleet for supervisors: every robot, its state, and a link to its read-only 3D view;
+// admins also switch maintenance and choose each robot's tasks (robots-admin.js).
 
-import { api, renderNav, requireUser } from './api.js';
+import { api, hasRole, renderNav, requireUser } from './api.js';
 import { renderFault } from './faults.js';
+import { RobotSettings } from './robots-admin.js';
 
 const $ = (id) => document.getElementById(id);
+let settings = null; // admins only
 
 async function refresh() {
   const fleet = await api('/api/robots');
@@ -16,7 +19,14 @@ async function refresh() {
     const state = document.createElement('span');
     state.className = `badge ${robot.state}`;
     state.textContent = robot.state;
-    row.insertCell().append(state);
+    const stateCell = row.insertCell();
+    stateCell.append(state);
+    if (robot.maintenance) {
+      const badge = document.createElement('span');
+      badge.className = 'badge maintenance';
+      badge.textContent = 'maintenance';
+      stateCell.append(' ', badge);
+    }
     row.insertCell().textContent = robot.task || '—';
     row.insertCell().textContent = String(robot.shard);
     renderFault(row.insertCell(), robot.last_fault);
@@ -24,11 +34,18 @@ async function refresh() {
     link.href = `/robots/${encodeURIComponent(robot.id)}`;
     link.textContent = 'View in 3D';
     row.insertCell().append(link);
+    row.dataset.robot = robot.id;
+    settings?.addCells(row, robot);
   }
 }
 
 async function main() {
-  renderNav(await requireUser());
+  const user = await requireUser();
+  renderNav(user);
+  if (hasRole(user, 'admin')) {
+    settings = new RobotSettings(refresh);
+    for (const th of document.querySelectorAll('#robots th.admin-only')) th.hidden = false;
+  }
   try {
     await refresh();
     setInterval(() => refresh().catch(() => null), 3000);

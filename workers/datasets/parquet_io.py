@@ -18,7 +18,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 # The version of a dataset folder's layout (manifest ``format``); bumped when columns change.
-DATASET_FORMAT = "dfactory.vn_dataset/2"
+DATASET_FORMAT = "dfactory.vn_dataset/3"
+# Earlier formats the readers still accept (see `workers.datasets.vn_dataset`).
+READABLE_FORMATS = ("dfactory.vn_dataset/2", DATASET_FORMAT)
 # Rows per row group: large enough to read fast, small enough to stream while writing.
 ROW_GROUP_ROWS = 65_536
 COMPRESSION = "zstd"

@@ -9,6 +9,7 @@ kind the fleet writes and the dataset job reads them through the same reader.
 from __future__ import annotations
 
 import datetime as dt
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -75,13 +76,34 @@ def record_motion(
     motion: EpisodeMotion,
     started_at: dt.datetime,
     task: str = "synthetic_pick_place",
+    *,
+    mode: str = "teleop",
+    interventions: Sequence[tuple[float, float]] = (),
 ) -> RecordedFile:
-    """Record `motion` as a finished episode file under `episodes_dir`; returns the file."""
-    metadata = {"robot": "synthetic", "task": task, "seed": 0, "tutor": "", "mode": "teleop"}
+    """Record `motion` as a finished episode file under `episodes_dir`; returns the file.
+
+    mode: the file's ``mode`` metadata (teleop, or policy for an episode a policy drove).
+    interventions: (start_s, end_s) spans [s] a supervisor drove, written as the shard
+        writes a takeover and its hand-back: ``intervention`` events with phase ``start``
+        and ``end`` at the first frame at or after each time.
+    """
+    metadata = {"robot": "synthetic", "task": task, "seed": 0, "tutor": "", "mode": mode}
     recorder = EpisodeRecorder.open(
         episodes_dir, episode_id, metadata, JOINT_NAMES, OBJECT_NAMES, started_at
     )
+    events = sorted(
+        [(start_s, "start") for start_s, _ in interventions]
+        + [(end_s, "end") for _, end_s in interventions]
+    )
     for frame in motion_frames(motion):
+        while events and events[0][0] <= frame.t_s:
+            _, phase = events.pop(0)
+            body = {"phase": phase, "t_s": frame.t_s, "session": "synthetic-supervisor"}
+            if phase == "start":
+                body.update(supervisor_id=None, reason="synthetic", alarm_id=None)
+            else:
+                body.update(action="resume", outcome=None)
+            recorder.write_event(frame.t_s, "intervention", body)
         recorder.write_frame(frame)
     return recorder.finish("success")
 

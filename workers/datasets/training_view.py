@@ -16,13 +16,13 @@ import numpy as np
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from workers.datasets.parquet_io import DATASET_FORMAT
+from workers.datasets.parquet_io import DATASET_FORMAT, READABLE_FORMATS
 from workers.datasets.stats import STATS_FILE, column_block
 
 __all__ = ["DATASET_FORMAT", "TrainingFrames", "load_training_frames"]
 
-# Index columns that are returned as their own fields, not in `columns`.
-_INDEX_COLUMNS = ("episode_id", "episode_index", "frame_index", "source_frame")
+# Index columns and flags that are returned as their own fields, not in `columns`.
+_INDEX_COLUMNS = ("episode_id", "episode_index", "frame_index", "source_frame", "intervention")
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,6 +73,10 @@ class TrainingFrames:
         subtasks: the subtask names ``subtask_index`` counts, in order.
         R: (E,) float64 terminal reward per episode in [0, 10], NaN for an episode without
             one; None when the dataset has no reward artifact.
+        intervention: (N,) bool, True on the frames a supervisor drove (corrections); None:
+            no such frame (a /2 dataset, or frames built in memory).
+        episode_modes: (E,) each episode's mode (teleop, policy, supervised); None: every
+            episode is a demonstration (teleop).
     """
 
     columns: dict[str, NDArray[np.float32]]
@@ -88,6 +92,8 @@ class TrainingFrames:
     object_names: list[str]
     subtasks: list[str]
     R: NDArray[np.float64] | None
+    intervention: NDArray[np.bool_] | None = None
+    episode_modes: list[str] | None = None
 
     @property
     def frame_count(self) -> int:
@@ -112,13 +118,16 @@ def load_training_frames(dataset_dir: Path | str) -> TrainingFrames:
         OSError: a file of the dataset is missing or unreadable.
         ValueError: a dataset of another format (rebuild it with the current job) or with
             inconsistent files.
+
+    A /2 dataset (`READABLE_FORMATS`) reads with no intervention frames and every episode
+    a demonstration.
     """
     folder = Path(dataset_dir)
     manifest: dict[str, Any] = json.loads((folder / "manifest.json").read_text())
-    if manifest.get("format") != DATASET_FORMAT:
+    if manifest.get("format") not in READABLE_FORMATS:
         raise ValueError(
-            f"dataset {folder} has format {manifest.get('format')!r}; expected "
-            f"{DATASET_FORMAT!r} (rebuild it to get the training columns)"
+            f"dataset {folder} has format {manifest.get('format')!r}; expected one of "
+            f"{list(READABLE_FORMATS)} (rebuild it to get the training columns)"
         )
     stats = json.loads((folder / STATS_FILE).read_text())
     table = pq.read_table(folder / "frames.parquet")
@@ -135,6 +144,11 @@ def load_training_frames(dataset_dir: Path | str) -> TrainingFrames:
     expected = np.repeat(np.arange(len(episodes), dtype=np.int64), counts)
     if not np.array_equal(expected, episode_index):
         raise ValueError(f"dataset {folder}: frames.parquet rows do not follow episodes.parquet")
+    intervention = None
+    if "intervention" in table.column_names:
+        flags = np.asarray(table["intervention"].to_numpy(zero_copy_only=False), dtype=bool)
+        intervention = flags if flags.any() else None
+    modes = [str(e["mode"]) for e in episodes] if episodes and "mode" in episodes[0] else None
     R = None
     if manifest.get("rewards") is not None:
         R = np.array(
@@ -154,4 +168,6 @@ def load_training_frames(dataset_dir: Path | str) -> TrainingFrames:
         object_names=list(manifest["object_names"]),
         subtasks=list(manifest.get("subtasks", [])),
         R=R,
+        intervention=intervention,
+        episode_modes=modes,
     )

@@ -9,18 +9,27 @@ writes holds:
 
     frames.parquet    one row per output frame: episode, output index and time, the source
                       frame it took and that frame's time, task_index, subtask_index,
-                      reward and reward_prog (with a reward artifact, `frame_labels`),
+                      intervention (True while a supervisor drove, `corrections`), reward
+                      and reward_prog (with a reward artifact, `frame_labels`),
                       observations (with the task's object poses) and actions
                       (`training_arrays`)
-    episodes.parquet  one row per episode (also in the manifest), with R when rewarded
+    episodes.parquet  one row per episode (also in the manifest): its mode (teleop, policy
+                      or supervised), intervention_frames (output frames with the flag)
+                      and interventions (runs of them), R when rewarded
     stats.json        per-column normalization statistics over all frames (`stats`)
     manifest.json     parameters, task statistics, speed variance, per-episode rows, the
                       object, task and subtask names the columns refer to, version
     report.png        per-episode perceived-speed distributions before and after (`report`)
 
 Only frames inside an episode's trim window are used; ``source_frame`` still counts from
-the start of the recorded file. Gripper values are stored as recorded (opening, 1 = open);
-VN reads closure = 1 - opening.
+the start of the recorded file. Gripper observations are stored as recorded (opening,
+1 = open); VN reads closure = 1 - opening.
+
+Format ``dfactory.vn_dataset/3`` (manifest ``format``) added the ``intervention`` column and
+the episodes' ``mode`` and intervention counts; ``action.gripper`` is the gripper command in
+force at the frame (in /2 datasets built before the command was recorded it was the opening
+at the next frame). Readers still take /2 datasets, every frame then intervention=False and
+every episode teleop.
 """
 
 from __future__ import annotations
@@ -38,6 +47,7 @@ import pyarrow as pa
 from backend import __version__
 from sim_fleet.episode_reader import EpisodeData, read_episode
 from sim_fleet.tasks import UnknownTaskError, get_task
+from workers.datasets.corrections import episode_mode, intervention_segments
 from workers.datasets.frame_labels import (
     SUBTASK_INDEX_DEFINITION,
     RewardTracks,
@@ -80,12 +90,15 @@ class EpisodeSource:
     """An episode to read: its id, the absolute path of its MCAP file and its trim window.
 
     start_s, end_s: only frames with start_s <= t_s <= end_s [s] are used (None: no bound).
+    mode: the registry's mode (teleop, policy, supervised); None: the file's
+    (`corrections.episode_mode`).
     """
 
     episode_id: str
     path: Path
     start_s: float | None = None
     end_s: float | None = None
+    mode: str | None = None
 
     def window(self, t_s: np.ndarray) -> slice:
         """The frames of the trim window, as a slice of the recorded frames."""
@@ -119,6 +132,9 @@ class _Inputs:
     # Per kept episode: its rows of the objects (in object_names order) and its markers.
     object_rows: list[list[int]] = field(default_factory=list)
     markers: list[dict[int, float]] = field(default_factory=list)
+    # Per kept episode: its mode and its window's intervention flags (None: no such frame).
+    modes: list[str] = field(default_factory=list)
+    interventions: list[np.ndarray | None] = field(default_factory=list)
 
 
 def episode_motion(episode: EpisodeData, window: slice = slice(None)) -> EpisodeMotion:
@@ -167,6 +183,7 @@ def _read_all(
             names = found.object_names if found.kept else None
             names = names or dataset_object_names(task, episode.object_names)
             rows = _object_rows(episode, names)
+            flags = episode.intervention[window]
         except (OSError, ValueError) as exc:
             found.skipped.append({"episode_id": source.episode_id, "reason": str(exc)[:300]})
         else:
@@ -176,6 +193,8 @@ def _read_all(
             found.motions.append(motion)
             found.offsets.append(int(window.start))
             found.object_rows.append(rows)
+            found.modes.append(episode_mode(episode.metadata.get("mode"), source.mode, flags))
+            found.interventions.append(flags.copy() if flags.any() else None)
             found.markers.append(
                 file_markers(episode, subtasks)
                 if markers is None
@@ -212,7 +231,7 @@ def _widths(found: _Inputs) -> dict[str, int]:
 
 
 def _scalars(rewards: RewardTracks | None) -> dict[str, pa.DataType]:
-    scalars = {"task_index": pa.int32(), "subtask_index": pa.int32()}
+    scalars = {"task_index": pa.int32(), "subtask_index": pa.int32(), "intervention": pa.bool_()}
     if rewards is not None:
         scalars.update(reward=pa.float64(), reward_prog=pa.float64())
     return scalars
@@ -246,10 +265,13 @@ def _write_frames(
                 selection = select_frames(motion.t_s, motion.ee_pos, motion.gripper, stats, params)
             k = selection.indices
             source_frames = k + found.offsets[i]
+            flags = found.interventions[i]
+            intervention = np.zeros(k.size, dtype=bool) if flags is None else flags[k]
             columns: dict[str, np.ndarray] = {
                 **training_arrays(arrays, k),
                 "task_index": np.zeros(k.size, dtype=np.int32),
                 "subtask_index": subtask_indexes(found.markers[i], motion.t_s[k]),
+                "intervention": intervention,
             }
             row_extra: dict[str, Any] = {}
             if rewards is not None:
@@ -280,6 +302,9 @@ def _write_frames(
                     "baseline_median_speed_m_s": _median(before),
                     "vn_median_speed_m_s": _median(after),
                     "subtasks_completed": len(found.markers[i]),
+                    "mode": found.modes[i],
+                    "intervention_frames": int(np.count_nonzero(intervention)),
+                    "interventions": intervention_segments(intervention),
                     **row_extra,
                 }
             )
@@ -374,6 +399,8 @@ def build_vn_dataset(
         "episode_count": len(rows),
         "frame_count": frame_count,
         "source_frame_count": int(sum(m.t_s.size for m in found.motions)),
+        "episode_modes": _mode_counts(rows),
+        "intervention_frame_count": int(sum(r["intervention_frames"] for r in rows)),
         "episode_seconds": episode_seconds,
         "joint_names": list(found.joint_names),
         "object_names": list(found.object_names),
@@ -407,11 +434,20 @@ def build_vn_dataset(
             "episode_count": len(rows),
             "frame_count": frame_count,
             "skipped": len(found.skipped),
+            "episode_modes": manifest["episode_modes"],
+            "intervention_frame_count": manifest["intervention_frame_count"],
             "reward_artifact_id": None if rewards is None else rewards.artifact_id,
             "variance": _variance_summary(variance),
             "task_statistics": stats.to_dict(),
         },
     )
+
+
+def _mode_counts(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for row in rows:
+        counts[row["mode"]] = counts.get(row["mode"], 0) + 1
+    return counts
 
 
 def _variance_summary(variance: dict[str, Any] | None) -> dict[str, Any] | None:

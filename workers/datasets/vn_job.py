@@ -40,23 +40,24 @@ _ID_CHUNK = 500
 def episode_sources(
     db: Session, storage_dir: Path, episode_ids: list[str]
 ) -> tuple[list[EpisodeSource], list[dict[str, str]]]:
-    """Files and trim windows of the episodes, in the given order, and those that have gone
-    (with why). ``Episode.file_path`` is relative to the storage dir; one that leads outside
-    it is refused.
+    """Files, trim windows and modes of the episodes, in the given order, and those that
+    have gone (with why). ``Episode.file_path`` is relative to the storage dir; one that
+    leads outside it is refused.
     """
     root = storage_dir.resolve()
-    found: dict[str, tuple[str | None, float | None, float | None]] = {}
+    found: dict[str, tuple[str | None, float | None, float | None, str | None]] = {}
+    columns = (Episode.id, Episode.file_path, Episode.trim_start_s, Episode.trim_end_s)
     for start in range(0, len(episode_ids), _ID_CHUNK):
         rows = db.execute(
-            select(Episode.id, Episode.file_path, Episode.trim_start_s, Episode.trim_end_s).where(
+            select(*columns, Episode.mode).where(
                 Episode.id.in_(episode_ids[start : start + _ID_CHUNK]),
                 Episode.deleted_at.is_(None),
             )
         )
-        found.update({row[0]: (row[1], row[2], row[3]) for row in rows})
+        found.update({row[0]: (row[1], row[2], row[3], row[4]) for row in rows})
     sources, gone = [], []
     for episode_id in episode_ids:
-        relative, start_s, end_s = found.get(episode_id, (None, None, None))
+        relative, start_s, end_s, mode = found.get(episode_id, (None, None, None, None))
         if relative is None:
             gone.append({"episode_id": episode_id, "reason": "episode deleted or has no file"})
             continue
@@ -64,7 +65,7 @@ def episode_sources(
         if not path.is_relative_to(root):
             gone.append({"episode_id": episode_id, "reason": "file path outside the storage"})
             continue
-        sources.append(EpisodeSource(episode_id, path, start_s, end_s))
+        sources.append(EpisodeSource(episode_id, path, start_s, end_s, mode))
     return sources, gone
 
 

@@ -36,18 +36,16 @@ from workers.vn import VNParams
 MAX_TRIES_PER_DEMO = 3
 
 
-def record_dataset(
+def record_demonstrations(
     work_dir: Path,
     task: str,
     demos: int,
     *,
-    selection: str = "vn",
-    rate_hz: float = 10.0,
     seed: int = 0,
     log: Callable[[str], None] = lambda _m: None,
-) -> tuple[Path, dict[str, Any]]:
-    """Record ``demos`` successful demonstrations and build their dataset; returns its
-    folder and what it took (recorded, used, seconds).
+) -> tuple[list[EpisodeSource], dict[str, Any]]:
+    """Record bot demonstrations under ``work_dir/storage`` until ``demos`` succeeded;
+    returns the successful episodes and what it took (recorded, seconds).
 
     Raises:
         RuntimeError: not enough demonstrations succeeded within the tries allowed.
@@ -76,7 +74,29 @@ def record_dataset(
             sources.append(EpisodeSource(demo.episode_id, storage / demo.finished["file_path"]))
             if len(sources) % 25 == 0:
                 log(f"{len(sources)}/{demos} demonstrations ({tried} recorded)")
-    record_s = time.perf_counter() - started
+    return sources, {
+        "demos_recorded": tried,
+        "record_seconds": round(time.perf_counter() - started, 1),
+    }
+
+
+def record_dataset(
+    work_dir: Path,
+    task: str,
+    demos: int,
+    *,
+    selection: str = "vn",
+    rate_hz: float = 10.0,
+    seed: int = 0,
+    log: Callable[[str], None] = lambda _m: None,
+) -> tuple[Path, dict[str, Any]]:
+    """Record ``demos`` successful demonstrations and build their dataset; returns its
+    folder and what it took (recorded, used, seconds).
+
+    Raises:
+        RuntimeError: not enough demonstrations succeeded within the tries allowed.
+    """
+    sources, facts = record_demonstrations(work_dir, task, demos, seed=seed, log=log)
     out = work_dir / f"dataset-{selection}"
     out.mkdir(parents=True)
     started = time.perf_counter()
@@ -90,11 +110,7 @@ def record_dataset(
         selection=selection,
         subtasks=get_task(task).subtasks,
     )
-    return out, {
-        "demos_recorded": tried,
-        "record_seconds": round(record_s, 1),
-        "dataset_seconds": round(time.perf_counter() - started, 1),
-    }
+    return out, {**facts, "dataset_seconds": round(time.perf_counter() - started, 1)}
 
 
 def run_bc_experiment(

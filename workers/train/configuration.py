@@ -200,6 +200,11 @@ class TrainConfig(_JsonConfig):
     awbc_beta: β of w = exp(β·A); awbc_max_weight: w is clipped to [0, this].
     filter_min_return: keep episodes with R >= this; filter_quantile: or with R at or above
         this quantile of the dataset's R (exactly one of the two for "filter").
+    intervention_weight: multiplies the weight of the frames a supervisor drove (the
+        corrections of supervised episodes), in [0, 100]; e.g. 3 amplifies them.
+    autonomous_weight: the weight multiplier of the frames a policy drove by itself (in
+        policy and supervised episodes), in [0, 100]; 0 (HG-DAgger) learns only from the
+        human-driven frames. Demonstrations (teleop episodes) keep weight 1.
     num_threads: torch CPU threads (None: half the cores, 1 to 4).
     """
 
@@ -221,6 +226,8 @@ class TrainConfig(_JsonConfig):
     awbc_max_weight: float = 20.0
     filter_min_return: float | None = None
     filter_quantile: float | None = None
+    intervention_weight: float = 1.0
+    autonomous_weight: float = 0.0
     num_threads: int | None = None
 
     def __post_init__(self) -> None:
@@ -258,5 +265,7 @@ class TrainConfig(_JsonConfig):
                 "objective 'filter' needs exactly one of filter_min_return and "
                 f"filter_quantile, got {self.filter_min_return!r} and {self.filter_quantile!r}",
             )
+        _number(self, "intervention_weight", 0.0, 100.0)
+        _number(self, "autonomous_weight", 0.0, 100.0)
         if self.num_threads is not None:
             _positive_int(self, "num_threads")

@@ -77,7 +77,9 @@ class TrainingFramesLike(Protocol):
     frame_period_s: time between dataset frames [s]; stats: column -> {"mean": [...],
     "std": [...], ...}; tasks: task names `task_index` refers to; object_names: the objects
     of ``observation.object_pos`` in order; subtasks: the subtask names `subtask_index`
-    counts; R: (E,) episode returns (NaN: none), or None.
+    counts; R: (E,) episode returns (NaN: none), or None; intervention: (N,) True on the
+    frames a supervisor drove, or None (none); episode_modes: (E,) teleop, policy or
+    supervised, or None (all teleop).
     """
 
     @property
@@ -102,6 +104,10 @@ class TrainingFramesLike(Protocol):
     def subtasks(self) -> Sequence[str]: ...
     @property
     def R(self) -> np.ndarray | None: ...
+    @property
+    def intervention(self) -> np.ndarray | None: ...
+    @property
+    def episode_modes(self) -> Sequence[str] | None: ...
 
 
 # ---------------------------------------------------------------------------- rotations

@@ -11,12 +11,19 @@
 - ``filter``: 1 for the frames of episodes with R >= a threshold (given, or a quantile of
   the episodes' R), 0 for the others.
 
+Whatever the objective, its weights are multiplied by who drove the frame
+(`correction_weights`, DAgger-style retraining): a supervisor's correction (an
+intervention frame) by ``intervention_weight``, a frame a policy drove by itself (in a
+policy or supervised episode) by ``autonomous_weight`` (0, HG-DAgger: learn only from the
+human parts), a demonstration's frame by 1.
+
 Rows follow the dataset: `episode_starts` (E + 1,) gives each episode's first row, then N.
 """
 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -139,3 +146,44 @@ def filter_weights(
     episode, _ = _episode_of_rows(episode_starts)
     weights: F64 = keep[episode].astype(np.float64)
     return weights
+
+
+def correction_weights(
+    episode_modes: Sequence[str],
+    episode_starts: ArrayLike,
+    intervention: ArrayLike | None,
+    *,
+    intervention_weight: float,
+    autonomous_weight: float,
+) -> F64:
+    """(N,) multipliers of the objective's weights by who drove each frame.
+
+    episode_modes: (E,) each episode's mode (teleop, policy, supervised); intervention:
+    (N,) True on the frames a supervisor drove (None: none). An intervention frame gets
+    ``intervention_weight``; any other frame of a policy or supervised episode (the policy
+    drove it) ``autonomous_weight``; a teleop episode's frames 1.
+    """
+    episode, _ = _episode_of_rows(episode_starts)
+    if len(episode_modes) != np.asarray(episode_starts).size - 1:
+        raise ValueError(
+            f"{len(episode_modes)} episode modes for {np.asarray(episode_starts).size - 1} episodes"
+        )
+    demonstration = np.array([m == "teleop" for m in episode_modes], dtype=bool)
+    weights: F64 = np.where(demonstration[episode], 1.0, float(autonomous_weight))
+    if intervention is not None:
+        flags = np.asarray(intervention, dtype=bool).reshape(-1)
+        if flags.size != weights.size:
+            raise ValueError(f"{flags.size} intervention flags for {weights.size} frames")
+        weights[flags] = float(intervention_weight)
+    return weights
+
+
+def correction_weight_share(weights: ArrayLike, intervention: ArrayLike | None) -> float:
+    """The share of the total weight (N,) that falls on intervention frames, in [0, 1]
+    (0 when there are none or the weights sum to 0)."""
+    w = np.asarray(weights, dtype=np.float64).reshape(-1)
+    total = float(w.sum())
+    if intervention is None or total <= 0:
+        return 0.0
+    flags = np.asarray(intervention, dtype=bool).reshape(-1)
+    return float(w[flags].sum()) / total

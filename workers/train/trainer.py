@@ -121,7 +121,8 @@ class PreparedData:
     obs: (N, D); actions: (N, 20) per-frame normalized actions; anchors: (N, 20) what a
     chunk observed at each row is taken relative to (`features.action_anchor`); end_rows:
     (N,) one past each row's episode; weights: (N,) loss weights; train_rows, val_rows: the
-    rows of each split (frames with weight 0 left out); split: episode ids per side.
+    rows of each split (frames with weight 0 left out); split: episode ids per side;
+    intervention: (N,) True on the frames a supervisor drove.
     """
 
     layout: FeatureLayout
@@ -133,10 +134,26 @@ class PreparedData:
     train_rows: NDArray[np.int64]
     val_rows: NDArray[np.int64]
     split: dict[str, list[str]]
+    intervention: NDArray[np.bool_]
 
 
 def frame_weights(config: TrainConfig, frames: TrainingFramesLike) -> NDArray[np.float64]:
-    """(N,) loss weights of the objective. Raises ObjectiveError when data is missing."""
+    """(N,) loss weights: the objective's times who drove the frame
+    (`objectives.correction_weights`). Raises ObjectiveError when data is missing."""
+    weights = _objective_weights(config, frames)
+    if frames.episode_modes is None and frames.intervention is None:
+        return weights  # demonstrations only: every multiplier is 1
+    modes = frames.episode_modes or ["teleop"] * (len(frames.episode_starts) - 1)
+    return weights * objectives.correction_weights(
+        modes,
+        frames.episode_starts,
+        frames.intervention,
+        intervention_weight=config.intervention_weight,
+        autonomous_weight=config.autonomous_weight,
+    )
+
+
+def _objective_weights(config: TrainConfig, frames: TrainingFramesLike) -> NDArray[np.float64]:
     n = int(frames.episode_starts[-1])
     if config.objective == "bc":
         return objectives.bc_weights(n)
@@ -208,7 +225,13 @@ def prepare_data(
     train_rows = rows[used & ~is_val[ordinal]]
     val_rows = rows[used & is_val[ordinal]]
     if train_rows.size == 0:
-        raise objectives.ObjectiveError("no training frame is left after the split and filter")
+        raise objectives.ObjectiveError(
+            "no training frame is left after the split and filter (with autonomous_weight 0, "
+            "a dataset of policy episodes needs supervised corrections or demonstrations)"
+        )
+    intervention = np.zeros(ordinal.size, dtype=bool)
+    if frames.intervention is not None:
+        intervention = np.asarray(frames.intervention, dtype=bool).reshape(-1)
     ids = list(frames.episode_ids)
     return PreparedData(
         layout=layout,
@@ -223,6 +246,7 @@ def prepare_data(
             "train": [ids[i] for i in np.flatnonzero(~is_val)],
             "val": [ids[i] for i in np.flatnonzero(is_val)],
         },
+        intervention=intervention,
     )
 
 
@@ -498,6 +522,7 @@ def _metrics(
     last = loop.history[-1]
     vals = [h["val_loss"] for h in loop.history if h["val_loss"] is not None]
     w = data.weights[torch.from_numpy(data.train_rows).to(data.weights.device)].double()
+    corrections = data.intervention[data.train_rows]
     return {
         "steps": loop.step,
         "epochs": len(loop.history),
@@ -515,6 +540,9 @@ def _metrics(
         "val_episode_ids": data.split["val"],
         # Kish's effective sample size: how many equally weighted frames the weights are worth.
         "effective_frames": float(w.sum() ** 2 / (w**2).sum()),
+        # How much of what the policy learns comes from supervisors' corrections.
+        "correction_frames": int(np.count_nonzero(corrections)),
+        "correction_weight_share": objectives.correction_weight_share(w.cpu().numpy(), corrections),
         "parameters": sum(p.numel() for p in loop.model.parameters()),
     }
 

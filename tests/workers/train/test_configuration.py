@@ -28,6 +28,8 @@ def test_defaults_are_valid_and_round_trip_through_json() -> None:
         (TrainConfig, {"lr": 0}, "lr", "0"),
         (TrainConfig, {"steps": -3}, "steps", "-3"),
         (TrainConfig, {"device": "tpu"}, "device", "'tpu'"),
+        (TrainConfig, {"intervention_weight": 101}, "intervention_weight", "101"),
+        (TrainConfig, {"autonomous_weight": -0.5}, "autonomous_weight", "-0.5"),
         (TrainConfig, {"objective": "ppo"}, "objective", "'ppo'"),
         (TrainConfig, {"val_fraction": 0.95}, "val_fraction", "0.95"),
         (TrainConfig, {"batch_size": True}, "batch_size", "True"),

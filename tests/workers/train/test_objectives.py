@@ -11,6 +11,8 @@ from workers.train.objectives import (
     ObjectiveError,
     advantages,
     awbc_weights,
+    correction_weight_share,
+    correction_weights,
     filter_weights,
     progress_bins,
     reward_to_go,
@@ -72,3 +74,38 @@ def test_filter_keeps_episodes_at_or_above_the_threshold() -> None:
     assert filter_weights(returns, STARTS, quantile=0.5).tolist() == [0, 0, 1, 1, 1, 1, 1]
     with pytest.raises(ObjectiveError, match="no episode has R >= 9"):
         filter_weights(returns, STARTS, min_return=9.0)
+
+
+def test_correction_weights_follow_who_drove_each_frame() -> None:
+    # A demonstration, a supervised episode corrected on its second frame, a policy episode.
+    modes = ["teleop", "supervised", "policy"]
+    intervention = [False, False, False, True, False, False, False]
+    weights = correction_weights(
+        modes, STARTS, intervention, intervention_weight=3.0, autonomous_weight=0.5
+    )
+    assert weights.tolist() == [1, 1, 0.5, 3, 0.5, 0.5, 0.5]
+    hg_dagger = correction_weights(
+        modes, STARTS, intervention, intervention_weight=1.0, autonomous_weight=0.0
+    )
+    assert hg_dagger.tolist() == [1, 1, 0, 1, 0, 0, 0]
+    # The weights sum to 1 + 1 + 0.5 + 3 + 3 * 0.5 = 7; the correction holds 3 of them.
+    assert correction_weight_share(weights, intervention) == pytest.approx(3 / 7)
+    assert correction_weight_share(weights, None) == 0.0
+
+
+def test_correction_weights_of_demonstrations_are_ones() -> None:
+    ones = correction_weights(
+        ["teleop"] * 3, STARTS, None, intervention_weight=3.0, autonomous_weight=0.0
+    )
+    assert ones.tolist() == [1.0] * 7
+
+
+def test_correction_weights_refuse_misaligned_inputs() -> None:
+    with pytest.raises(ValueError, match="2 episode modes for 3 episodes"):
+        correction_weights(
+            ["teleop"] * 2, STARTS, None, intervention_weight=1.0, autonomous_weight=0.0
+        )
+    with pytest.raises(ValueError, match="3 intervention flags for 7 frames"):
+        correction_weights(
+            ["teleop"] * 3, STARTS, [True] * 3, intervention_weight=1.0, autonomous_weight=0.0
+        )

@@ -1,0 +1,1 @@
+"""Exports of datasets in other tools' layouts (LeRobot v3), and their downloads."""

@@ -1,0 +1,1 @@
+"""Writing built datasets in the layouts other tools read (`workers.export.lerobot`)."""

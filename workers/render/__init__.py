@@ -1,0 +1,1 @@
+"""Episode videos: cameras rendered offscreen from recorded states, encoded to MP4."""
