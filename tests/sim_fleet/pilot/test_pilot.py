@@ -289,3 +289,35 @@ def _file_path(db: Session, episode_id: str) -> str:
     row = db.get(Episode, episode_id)
     assert row is not None and row.file_path is not None
     return row.file_path
+
+
+def test_a_policy_is_not_deployed_onto_a_robot_a_tutor_drives(
+    api: ApiServer,
+    http: httpx.Client,
+    db: Session,
+    settings: Settings,
+    redis_client: redis.Redis,
+    fleet: subprocess.Popen[bytes],
+) -> None:
+    from tests.backend.teleop.tutor import Tutor
+
+    supervisor = bearer(token_for(db, make_user(db, "supervisor")))
+    policy_id = _expert_policy(db, settings)
+    tutor = Tutor(api.url, token_for(db, make_user(db, "tutor")))
+    try:
+        tutor.send(type="join", tasks=["pick_place"])
+        robot = tutor.wait_for("assigned")["robot_id"]
+        tutor.send(type="start")
+        tutor.wait_for("state", state="teleop", timeout_s=15)
+        res = http.post(
+            f"/api/policies/{policy_id}/deploy", json={"robots": [robot]}, headers=supervisor
+        )
+        assert res.status_code == 409, res.text
+        assert robot in res.json()["error"]["detail"]["refused"]
+        # Nothing changed: no deployment, and the tutor still drives the robot.
+        assert http.get("/api/deployments", headers=supervisor).json()["items"] == []
+        tutor.send(type="command", kind="delta", dpos=[[0.0, 0.0, 0.01], [0.0, 0.0, 0.0]], seq=1)
+        tutor.wait_for("state", state="teleop", robot_id=robot)
+        assert _robots(redis_client)[robot].extra.get("mode") == "teleop"
+    finally:
+        tutor.close()
