@@ -13,7 +13,6 @@ import json
 import os
 import secrets
 import subprocess
-import sys
 import tempfile
 import time
 import uuid
@@ -67,8 +66,10 @@ def register_baseline(database_url: str, storage_dir: Path, baseline: str) -> st
     return policy_id
 
 
-def supervisor_token(database_url: str, username: str = "bench-supervisor") -> str:
-    """A new supervisor account and an API token for it."""
+def supervisor_token(
+    database_url: str, username: str = "bench-supervisor", roles: tuple[str, ...] = ("supervisor",)
+) -> str:
+    """A new account with `roles` (a supervisor by default) and an API token for it."""
     from backend.auth import service as auth_service
     from backend.db import make_engine, make_session_factory, session_scope
 
@@ -76,7 +77,7 @@ def supervisor_token(database_url: str, username: str = "bench-supervisor") -> s
     try:
         for db in session_scope(make_session_factory(engine)):
             user = auth_service.create_user(
-                db, username=username, password=secrets.token_urlsafe(16), roles=["supervisor"]
+                db, username=username, password=secrets.token_urlsafe(16), roles=list(roles)
             )
             token, _ = auth_service.create_api_token(db, user, "bench")
     finally:
@@ -85,32 +86,9 @@ def supervisor_token(database_url: str, username: str = "bench-supervisor") -> s
 
 
 def start_pilot(stack: PrivateStack) -> subprocess.Popen[bytes]:
-    """One ``dfactory pilot`` runner on the private stack (its log: ``pilot.log``)."""
-    env = {
-        **os.environ,
-        "DFACTORY_DATABASE_URL": stack.database_url,
-        "DFACTORY_REDIS_URL": stack.redis_url,
-        "DFACTORY_STORAGE_DIR": str(stack.root / "storage"),
-        "DFACTORY_SECRET_KEY": stack.secret_key,
-        "DFACTORY_ENVIRONMENT": "development",
-    }
-    log = open(stack.root / "pilot.log", "wb")  # noqa: SIM115 - the child owns it
-    pilot = subprocess.Popen(
-        [sys.executable, "-m", "backend.cli", "pilot"], env=env, stdout=log, stderr=log
-    )
-    log.close()
-    return pilot
-
-
-def stop_pilot(pilot: subprocess.Popen[bytes] | None) -> None:
-    if pilot is None:
-        return
-    pilot.terminate()
-    try:
-        pilot.wait(timeout=15)
-    except subprocess.TimeoutExpired:
-        pilot.kill()
-        pilot.wait()
+    """One ``dfactory pilot`` runner on the private stack (its log: ``pilot.log``), stopped
+    with the stack."""
+    return stack.spawn("pilot", ["pilot"])
 
 
 def driven_robots(client: httpx.Client) -> set[str]:
@@ -184,13 +162,12 @@ def run_takeover_benchmark(robots: int, takeovers: int) -> dict[str, Any]:
     errors: list[str] = []
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-takeover-") as tmp:
         stack = PrivateStack(Path(tmp), robots=robots)
-        pilot: subprocess.Popen[bytes] | None = None
         try:
             stack.start()
             stack.wait_until_ready()
             policy_id = register_baseline(stack.database_url, stack.root / "storage", "expert")
             token = supervisor_token(stack.database_url)
-            pilot = start_pilot(stack)
+            start_pilot(stack)
             headers = {"Authorization": f"Bearer {token}"}
             with httpx.Client(base_url=stack.url, headers=headers, timeout=30.0) as client:
                 res = client.post(f"/api/policies/{policy_id}/deploy", json={"count": robots})
@@ -220,7 +197,6 @@ def run_takeover_benchmark(robots: int, takeovers: int) -> dict[str, Any]:
                         else:
                             errors.append(f"{robot_id} not resumed by its policy")
         finally:
-            stop_pilot(pilot)
             stack.stop()
     p50, p99 = percentiles(latencies)
     resume_p50, _ = percentiles(resume_ms)

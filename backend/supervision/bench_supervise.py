@@ -53,7 +53,6 @@ from backend.supervision.bench import (
     percentiles,
     register_baseline,
     start_pilot,
-    stop_pilot,
     supervisor_token,
     wait_until,
 )
@@ -230,7 +229,6 @@ def run_supervise_benchmark(
     errors: list[str] = []
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-supervise-") as tmp:
         stack = PrivateStack(Path(tmp), robots=robots)
-        pilot = None
         try:
             stack.start()
             stack.wait_until_ready()
@@ -276,7 +274,6 @@ def run_supervise_benchmark(
             started, finished = _episode_events(stack.redis_url, since)
             lost = _episodes_lost(stack.database_url, started, finished)
         finally:
-            stop_pilot(pilot)
             stack.stop()
     bots = summarize(reports, wall_s)
     alert_p50, alert_p99 = percentiles(list(watcher.latency_ms.values()))

@@ -15,8 +15,6 @@ held-out seeds. Success per iteration shows whether corrections compound (DF1 §
 from __future__ import annotations
 
 import json
-import os
-import secrets
 import subprocess
 import sys
 import time
@@ -28,6 +26,7 @@ from typing import Any
 import httpx
 
 from backend.bots.bench import PrivateStack
+from backend.supervision.bench import start_pilot, supervisor_token
 
 # Episodes still recording this long after the undeploy count as lost [s].
 SETTLE_TIMEOUT_S = 60.0
@@ -63,25 +62,6 @@ class LoopSettings:
     autonomous_weight: float = 0.0
     device: str = "auto"
     seed: int = 0
-
-
-def _admin_token(database_url: str) -> str:
-    from backend.auth import service as auth_service
-    from backend.db import make_engine, make_session_factory, session_scope
-
-    engine = make_engine(database_url)
-    try:
-        for db in session_scope(make_session_factory(engine)):
-            user = auth_service.create_user(
-                db,
-                username="loop-admin",
-                password=secrets.token_urlsafe(16),
-                roles=["admin", "supervisor"],
-            )
-            token, _ = auth_service.create_api_token(db, user, "loop experiment")
-    finally:
-        engine.dispose()
-    return token
 
 
 def _fleet_facts(database_url: str, policy_id: str) -> dict[str, Any]:
@@ -125,43 +105,18 @@ class _Fleet:
 
     def __init__(self, root: Path, robots: int) -> None:
         self.stack = PrivateStack(root, robots=robots)
-        self.pilot: subprocess.Popen[bytes] | None = None
         self.token = ""
-        self.root = root
-
-    @property
-    def env(self) -> dict[str, str]:
-        return {
-            **os.environ,
-            "DFACTORY_DATABASE_URL": self.stack.database_url,
-            "DFACTORY_REDIS_URL": self.stack.redis_url,
-            "DFACTORY_STORAGE_DIR": str(self.storage),
-            "DFACTORY_SECRET_KEY": self.stack.secret_key,
-            "DFACTORY_ENVIRONMENT": "development",
-        }
-
-    @property
-    def storage(self) -> Path:
-        return self.root / "storage"
+        self.storage = root / "storage"
 
     def start(self) -> None:
         self.stack.start()
         self.stack.wait_until_ready()
-        self.token = _admin_token(self.stack.database_url)
-        log = open(self.root / "pilot.log", "wb")  # noqa: SIM115 - the child owns it
-        self.pilot = subprocess.Popen(
-            [sys.executable, "-m", "backend.cli", "pilot"], env=self.env, stdout=log, stderr=log
+        self.token = supervisor_token(
+            self.stack.database_url, "loop-admin", roles=("admin", "supervisor")
         )
-        log.close()
+        start_pilot(self.stack)
 
     def stop(self) -> None:
-        if self.pilot is not None:
-            self.pilot.terminate()
-            try:
-                self.pilot.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                self.pilot.kill()
-                self.pilot.wait()
         self.stack.stop()
 
     def client(self) -> httpx.Client:
@@ -209,7 +164,7 @@ class _Fleet:
         ]
         done = subprocess.run(
             command,
-            env=self.env,
+            env=self.stack.env(),
             capture_output=True,
             timeout=settings.collect_s + 300,
             check=False,

@@ -38,7 +38,7 @@ def test_a_supervisor_takes_over_from_an_alert_drives_and_hands_back(
 ) -> None:
     make_user(db, "supervisor", username="sue")
     other = bearer(token_for(db, make_user(db, "supervisor")))
-    policy_id = _expert_policy(db, settings)
+    policy_id = _expert_policy(settings)
     res = http.post(f"/api/policies/{policy_id}/deploy", json={"count": 2}, headers=other)
     assert res.status_code == 200, res.text
     start_pilot()

@@ -7,7 +7,6 @@ import json
 import os
 import subprocess
 import sys
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -21,32 +20,16 @@ from backend.auth.models import ApiToken, User
 from backend.bots.client import Credentials
 from backend.bots.supervisor import run_supervisors, summarize
 from backend.config import Settings
-from backend.fleet.service import get_task_by_name
-from backend.policies.models import Policy
+from backend.supervision.bench import register_baseline
 from tests.factories import bearer, make_user, token_for
 from tests.services import ApiServer
 from tests.sim_fleet.pilot.test_pilot import _robots, _wait
 
 
-def _random_policy(db: Session, settings: Settings) -> str:
+def _random_policy(settings: Settings) -> str:
     """A registered policy whose checkpoint names the random baseline: it makes no progress,
     so the shard's ``no_progress`` detector raises an alert after the subtask budget."""
-    policy_id = str(uuid.uuid4())
-    relative = f"artifacts/policies/{policy_id}"
-    (settings.storage_dir / relative).mkdir(parents=True)
-    (settings.storage_dir / relative / "config.json").write_text(json.dumps({"baseline": "random"}))
-    db.add(
-        Policy(
-            id=policy_id,
-            name="random baseline",
-            task_id=get_task_by_name(db, "pick_place").id,
-            head="chunk",
-            objective="bc",
-            checkpoint_path=relative,
-        )
-    )
-    db.commit()
-    return policy_id
+    return register_baseline(settings.database_url, settings.storage_dir, "random")
 
 
 def test_two_bot_supervisors_answer_a_stalled_robot_once_and_correct_it(
@@ -60,7 +43,7 @@ def test_two_bot_supervisors_answer_a_stalled_robot_once_and_correct_it(
 ) -> None:
     first, second = make_user(db, "supervisor"), make_user(db, "supervisor")
     tokens = [token_for(db, first), token_for(db, second)]
-    policy_id = _random_policy(db, settings)
+    policy_id = _random_policy(settings)
     res = http.post(
         f"/api/policies/{policy_id}/deploy", json={"count": 1}, headers=bearer(tokens[0])
     )

@@ -102,7 +102,7 @@ def test_a_supervisor_takes_over_drives_and_hands_back(
 ) -> None:
     first, second = make_user(db, "supervisor"), make_user(db, "supervisor")
     a, b = token_for(db, first), token_for(db, second)
-    policy_id = _expert_policy(db, settings)
+    policy_id = _expert_policy(settings)
     res = http.post(f"/api/policies/{policy_id}/deploy", json={"count": 2}, headers=bearer(a))
     assert res.status_code == 200, res.text
     start_pilot()

@@ -22,6 +22,7 @@ from sqlalchemy.orm import Session
 from backend.config import Settings
 from backend.fleet.service import get_task_by_name
 from backend.policies.models import Policy
+from backend.supervision.bench import register_baseline
 from sim_fleet import bus
 from sim_fleet.episode_reader import read_episode
 from sim_fleet.pilot import deployments
@@ -32,25 +33,9 @@ from workers.train.configuration import PolicyConfig, TrainConfig
 from workers.train.trainer import train
 
 
-def _expert_policy(db: Session, settings: Settings) -> str:
+def _expert_policy(settings: Settings) -> str:
     """A registered policy whose checkpoint names the scripted expert (as evaluate loads it)."""
-    policy_id = str(uuid.uuid4())
-    relative = f"artifacts/policies/{policy_id}"
-    folder = settings.storage_dir / relative
-    folder.mkdir(parents=True)
-    (folder / "config.json").write_text(json.dumps({"baseline": "expert"}))
-    db.add(
-        Policy(
-            id=policy_id,
-            name="expert baseline",
-            task_id=get_task_by_name(db, "pick_place").id,
-            head="chunk",
-            objective="bc",
-            checkpoint_path=relative,
-        )
-    )
-    db.commit()
-    return policy_id
+    return register_baseline(settings.database_url, settings.storage_dir, "expert")
 
 
 @pytest.fixture()
@@ -104,7 +89,7 @@ def test_a_deployed_policy_records_episodes_and_survives_its_runner(
 ) -> None:
     supervisor = bearer(token_for(db, make_user(db, "supervisor")))
     tutor = bearer(token_for(db, make_user(db, "tutor")))
-    policy_id = _expert_policy(db, settings)
+    policy_id = _expert_policy(settings)
     robots = sorted(_robots(redis_client))
     assert (
         http.post(f"/api/policies/{policy_id}/deploy", json={"count": 2}, headers=tutor).status_code
@@ -302,7 +287,7 @@ def test_a_policy_is_not_deployed_onto_a_robot_a_tutor_drives(
     from tests.backend.teleop.tutor import Tutor
 
     supervisor = bearer(token_for(db, make_user(db, "supervisor")))
-    policy_id = _expert_policy(db, settings)
+    policy_id = _expert_policy(settings)
     tutor = Tutor(api.url, token_for(db, make_user(db, "tutor")))
     try:
         tutor.send(type="join", tasks=["pick_place"])
