@@ -15,6 +15,7 @@ COPY pyproject.toml README.md ./
 COPY backend backend
 COPY workers workers
 COPY sim_fleet sim_fleet
+COPY bots bots
 COPY webui webui
 COPY migrations migrations
 RUN pip install --no-cache-dir . \

@@ -21,8 +21,8 @@ run: $(STAMP)
 	$(BIN)/dfactory up
 
 lint: $(STAMP)
-	$(BIN)/ruff check backend workers sim_fleet tests
-	$(BIN)/ruff format --check backend workers sim_fleet tests
+	$(BIN)/ruff check backend bots workers sim_fleet tests
+	$(BIN)/ruff format --check backend bots workers sim_fleet tests
 
 typecheck: $(STAMP)
 	$(BIN)/mypy

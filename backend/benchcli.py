@@ -149,7 +149,7 @@ def bench_teleop(
     ] = True,
 ) -> None:
     """Bot tutors teleoperating through the public protocol: latency, throughput, losses."""
-    from backend.bots.bench import run_teleop_benchmark
+    from bots.bench import run_teleop_benchmark
 
     result = run_teleop_benchmark(
         sessions,
@@ -187,7 +187,7 @@ def bench_label(
     ] = True,
 ) -> None:
     """Bot labelers labeling through the public API: throughput, latency, CPU, losses."""
-    from backend.bots.label_bench import run_label_benchmark
+    from bots.label_bench import run_label_benchmark
     from sim_fleet.tasks import UnknownTaskError, get_task
 
     chosen = [t.strip() for t in tasks.split(",") if t.strip()]

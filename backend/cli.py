@@ -15,10 +15,10 @@ from backend.benchcli import bench_app
 from backend.config import Settings
 from backend.experimentcli import experiment_app
 from backend.exportcli import export_app
-from backend.loadtest.cli import loadtest_command
 from backend.pilotcli import pilot_command
 from backend.preflight import PreflightError, check_database, check_port, check_redis, load_settings
 from backend.traincli import train_command
+from bots.loadtest.cli import loadtest_command
 
 app = typer.Typer(
     help="dfactory: backend of a robot data factory.", no_args_is_help=True, add_completion=False
@@ -222,7 +222,7 @@ def bot(
     processes: Annotated[int, typer.Option(help="worker processes sharing the bots", min=1)] = 1,
 ) -> None:
     """Run scripted bot tutors (bot-000, …) that teleoperate through the public protocol."""
-    from backend.bots.runner import run_bot_tutors
+    from bots.runner import run_bot_tutors
     from sim_fleet.tasks import UnknownTaskError, get_task
 
     try:
@@ -275,8 +275,8 @@ def bot_labeler(
     ] = 1.0,
 ) -> None:
     """Run bot labelers (bot-labeler-000, …) that label through the public API with tokens."""
-    from backend.bots.labeler import KINDS
-    from backend.bots.labeler_runner import run_bot_labelers
+    from bots.labeler import KINDS
+    from bots.labeler_runner import run_bot_labelers
 
     try:
         settings = load_settings()
@@ -325,7 +325,7 @@ def bot_supervisor(
 ) -> None:
     """Run bot supervisors (bot-supervisor-000, …) that answer needs-help alerts through the
     public API and correct the robots with the scripted expert."""
-    from backend.bots.supervisor import run_bot_supervisors
+    from bots.supervisor import run_bot_supervisors
 
     try:
         settings = load_settings()

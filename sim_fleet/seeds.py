@@ -3,7 +3,7 @@
 A task's layout is drawn from ``numpy.random.default_rng(seed)``. Every episode a policy can
 learn from is laid out from a seed below `TRAINING_SEED_STOP` (2^32): the fleet draws
 4-byte random seeds for its resets, and the bot tutors' recorded demonstrations
-(`backend.bots.demonstrations`) use small counters. Evaluation rolls policies out on seeds
+(`bots.demonstrations`) use small counters. Evaluation rolls policies out on seeds
 from `EVALUATION_SEED_START` (also 2^32) up to `EVALUATION_SEED_STOP`, so no evaluation
 layout is ever one a policy was trained on, and a seed range names the same held-out
 layouts on every machine.

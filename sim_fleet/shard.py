@@ -71,7 +71,6 @@ import numpy as np
 import orjson
 import redis
 
-from backend.bots.pilot import TIME_LIMIT_FACTOR
 from sim_fleet import bus
 from sim_fleet.cameras import CameraRequestError, CameraRig, parse_request
 from sim_fleet.collector import freeze_long_lived
@@ -1237,7 +1236,7 @@ class Shard:
 def policy_budget_s(task: str) -> float:
     """How long the policy may drive one episode of ``task`` in [s]: what a bot tutor allows
     an operator of average pace (the evaluation rollout's budget too)."""
-    return TIME_LIMIT_FACTOR * get_task(task).nominal_duration_s + 5.0
+    return get_task(task).time_limit_s()
 
 
 def _layout(task: Any, seed: Any) -> tuple[str | None, int]:
@@ -1332,9 +1331,9 @@ def _reply_off_connection(client: redis.Redis) -> Any:
 
 
 def _code_version() -> str:
-    from backend import __version__
+    from importlib.metadata import version
 
-    return __version__
+    return version("dfactory")
 
 
 def run_shard(

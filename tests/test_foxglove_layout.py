@@ -12,7 +12,7 @@ from typing import Any
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from backend.bots.demonstrations import record_demonstrations
+from bots.demonstrations import record_demonstrations
 
 LAYOUT = Path(__file__).resolve().parents[1] / "docs/foxglove/dfactory-episode-layout.json"
 _SEGMENT = re.compile(r"\.(\w+)|\[(\d+)\]|\[:\]\{(\w+)==['\"]([^'\"]*)['\"]\}")

@@ -25,8 +25,8 @@ import numpy as np
 import orjson
 from websockets.asyncio.client import ClientConnection, connect
 
-from backend.bots import accounts
-from backend.bots.bench import PrivateStack
+from bots import accounts
+from bots.bench import PrivateStack
 from sim_fleet.bench import machine_probe_us
 
 # How long a tutor keeps its robot before releasing it, in [s], drawn uniformly: random, so

@@ -7,9 +7,9 @@ For each seed:
 1. ``episodes`` episodes get a hidden ground-truth quality in [0, 10]: ``uniform`` draws
    them evenly over [0, 10]; ``recorded`` draws from the qualities
    (``backend.labeling.ground_truth``) of 120 demonstrations recorded by the bot tutors
-   (``backend.bots.demonstrations``, 40 per task, seeds 0 and 1), smoothed by a Gaussian of
+   (``bots.demonstrations``, 40 per task, seeds 0 and 1), smoothed by a Gaussian of
    0.15 so that no two are exactly equal.
-2. ``labelers`` bot labelers (``backend.bots.labeler_noise.sample_noise``: bias, noise,
+2. ``labelers`` bot labelers (``bots.labeler_noise.sample_noise``: bias, noise,
    careless rate, Bradley–Terry temperature, "can't tell" margin) take turns; the same
    labelers, in the same turns, serve both pairings.
 3. Each turn the pairing (``backend.labeling.pairing.next_pair`` or
@@ -40,7 +40,6 @@ from typing import Any, Literal
 import numpy as np
 from scipy.stats import kendalltau
 
-from backend.bots.labeler_noise import LabelerNoise, careless, comparison_winner, sample_noise
 from backend.labeling.pairing import PairCandidate, next_pair
 from backend.rewards.active_pairing import next_pair_active
 from backend.rewards.ratings import (
@@ -51,6 +50,7 @@ from backend.rewards.ratings import (
     refit_bradley_terry,
     update_online,
 )
+from bots.labeler_noise import LabelerNoise, careless, comparison_winner, sample_noise
 
 Strategy = Literal["random", "active"]
 STRATEGIES: tuple[Strategy, ...] = ("random", "active")

@@ -22,7 +22,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from backend.bots.bench import PrivateStack
+from bots.bench import PrivateStack
 
 # A robot the runner does not drive again within this long counts as an error [s].
 RESUME_TIMEOUT_S = 30.0

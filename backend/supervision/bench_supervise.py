@@ -5,7 +5,7 @@ scripted expert drives most robots and the random baseline the `stalling` share 
 The random policy makes no progress, so the shard's ``no_progress`` detector raises an
 alert about 9 s into each of its episodes (pick_place's subtask budget,
 `sim_fleet.tasks.needs_help.subtask_budget_s`). K bot supervisors
-(`backend.bots.supervisor`) answer the alerts for the measured seconds: take over, correct
+(`bots.supervisor`) answer the alerts for the measured seconds: take over, correct
 with the scripted expert, hand back.
 
 Measured meanwhile:
@@ -21,7 +21,7 @@ Measured meanwhile:
 - ``runner_cpu_cores``: the runner process's CPU time over the wall time;
 - ``episodes_lost``: episodes the shard started or finished in the window (``fleet:events``)
   that the registry lacks, or does not show ended, once the run is over;
-- the bots' summary (`backend.bots.supervisor.summarize`), ``errors``, ``machine_probe_us``.
+- the bots' summary (`bots.supervisor.summarize`), ``errors``, ``machine_probe_us``.
 """
 
 from __future__ import annotations
@@ -38,16 +38,6 @@ from typing import Any, cast
 import httpx
 import numpy as np
 
-from backend.bots import accounts
-from backend.bots.bench import HeartbeatSampler, PrivateStack
-from backend.bots.supervisor import (
-    SUPERVISOR_PREFIX,
-    SUPERVISOR_ROLE,
-    SUPERVISOR_TOKEN_NAME,
-    Until,
-    run_supervisors,
-    summarize,
-)
 from backend.supervision.bench import (
     driven_robots,
     percentiles,
@@ -55,6 +45,16 @@ from backend.supervision.bench import (
     start_pilot,
     supervisor_token,
     wait_until,
+)
+from bots import accounts
+from bots.bench import HeartbeatSampler, PrivateStack
+from bots.supervisor import (
+    SUPERVISOR_PREFIX,
+    SUPERVISOR_ROLE,
+    SUPERVISOR_TOKEN_NAME,
+    Until,
+    run_supervisors,
+    summarize,
 )
 from sim_fleet.bench import cpu_seconds, machine_probe_us
 from sim_fleet.pilot.deployments import PILOTS_KEY
@@ -216,7 +216,7 @@ def run_supervise_benchmark(
         seconds: wall time the bot supervisors answer alerts for [s].
         supervisors: bot supervisors.
         stalling: share of the robots given the random baseline (at least one).
-        until: how far each correction goes (`backend.bots.supervisor.BotSupervisor`).
+        until: how far each correction goes (`bots.supervisor.BotSupervisor`).
 
     Raises:
         ValueError: `stalling` outside [0, 1].

@@ -25,8 +25,8 @@ from typing import Any
 
 import httpx
 
-from backend.bots.bench import PrivateStack
 from backend.supervision.bench import start_pilot, supervisor_token
+from bots.bench import PrivateStack
 
 # Episodes still recording this long after the undeploy count as lost [s].
 SETTLE_TIMEOUT_S = 60.0

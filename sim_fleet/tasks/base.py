@@ -124,6 +124,11 @@ class Scene:
         return bool(container.contains(self.pos(name)))
 
 
+# An episode still running after this multiple of its expected duration is given up (bot
+# tutors, the fleet's policy episodes and evaluation rollouts all allow the same).
+TIME_LIMIT_FACTOR = 3.0
+
+
 class Task(ABC):
     """A task definition.
 
@@ -162,6 +167,11 @@ class Task(ABC):
     def objects_in_play(self, scene: Scene) -> tuple[str, ...]:
         """The task's objects that are out on the workcell, in task order."""
         return tuple(name for name in self.objects if scene.in_play(name))
+
+    def time_limit_s(self, expected_s: float | None = None) -> float:
+        """How long an episode of this task may run before it is given up, in [s]; for an
+        operator whose expected duration is ``expected_s`` (default: the nominal one)."""
+        return TIME_LIMIT_FACTOR * (expected_s or self.nominal_duration_s) + 5.0
 
     def describe(self) -> dict[str, object]:
         """Plain-data description (for the task table and the tutor UI)."""

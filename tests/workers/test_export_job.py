@@ -12,9 +12,9 @@ import redis
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from backend.bots.demonstrations import announce, record_demonstrations, wait_until_registered
 from backend.config import Settings
 from backend.jobs.models import Job
+from bots.demonstrations import announce, record_demonstrations, wait_until_registered
 from tests.factories import bearer, make_user, token_for
 from tests.services import ApiServer
 from tests.workers.rewards_support import submit_job

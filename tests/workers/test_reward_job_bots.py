@@ -11,12 +11,12 @@ import redis
 from scipy.stats import kendalltau
 from sqlalchemy.orm import Session
 
-from backend.bots.client import Credentials
-from backend.bots.demonstrations import announce, record_demonstrations, wait_until_registered
-from backend.bots.labeler_runner import run_labelers, summarize_labelers
 from backend.config import Settings
 from backend.labeling.ground_truth import assess_episode
 from backend.replay.wire import decode_payload
+from bots.client import Credentials
+from bots.demonstrations import announce, record_demonstrations, wait_until_registered
+from bots.labeler_runner import run_labelers, summarize_labelers
 from tests.factories import bearer, make_user, token_for
 from tests.services import ApiServer
 from workers.rewards.job import run_reward_job

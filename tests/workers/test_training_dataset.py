@@ -17,8 +17,8 @@ import pytest
 import redis
 from sqlalchemy.orm import Session
 
-from backend.bots.demonstrations import announce, record_demonstrations, wait_until_registered
 from backend.config import Settings
+from bots.demonstrations import announce, record_demonstrations, wait_until_registered
 from sim_fleet.episode_reader import EpisodeData, read_episode
 from sim_fleet.tasks import get_task
 from tests.factories import bearer, make_user, token_for

@@ -1,7 +1,7 @@
 """One behaviour-cloning experiment end to end, in process: demonstrations → dataset →
 policy → evaluation on held-out seeds (``dfactory experiment bc``).
 
-Bot tutors (`backend.bots.demonstrations`, each episode in its own sampled operator style)
+Bot tutors (`bots.demonstrations`, each episode in its own sampled operator style)
 record demonstrations on training seeds until ``demos`` of them succeeded; the dataset job's
 builder makes their VN (or uniform, raw-rate) dataset; the trainer fits a policy; the
 evaluator rolls it out on ``eval_episodes`` held-out seeds. Nothing touches a database,
@@ -18,8 +18,8 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from backend.bots.demonstrations import record_demonstration
-from backend.bots.style import sample_style
+from bots.demonstrations import record_demonstration
+from bots.style import sample_style
 from sim_fleet.seeds import EVALUATION_SEED_START, evaluation_seeds
 from sim_fleet.tasks import get_task
 from sim_fleet.world import World

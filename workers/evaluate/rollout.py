@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from backend.bots.pilot import TIME_LIMIT_FACTOR
 from sim_fleet.shard import DEFAULT_CONTROL_HZ, PROGRESS_EVERY, RECORD_HZ
 from sim_fleet.tasks import Task, TaskProgress, get_task
 from sim_fleet.tasks.needs_help import HelpAlarm, HelpConfig, HelpDetector
@@ -30,8 +29,8 @@ DETECT_HZ = RECORD_HZ / PROGRESS_EVERY
 
 def time_budget_s(task: Task) -> float:
     """How long an evaluation episode may take in [s]: what a bot tutor allows an operator
-    of average pace before giving up (`backend.bots.pilot`)."""
-    return TIME_LIMIT_FACTOR * task.nominal_duration_s + 5.0
+    of average pace before giving up (`Task.time_limit_s`)."""
+    return task.time_limit_s()
 
 
 @dataclass

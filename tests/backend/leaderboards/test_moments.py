@@ -11,12 +11,12 @@ import pytest
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from backend.bots.demonstrations import Demonstration, record_demonstration
-from backend.bots.style import OperatorStyle
 from backend.config import Settings
 from backend.episodes.ingest import apply_event
 from backend.episodes.models import Episode
 from backend.leaderboards.moments import MomentStore
+from bots.demonstrations import Demonstration, record_demonstration
+from bots.style import OperatorStyle
 from sim_fleet.world import World
 from tests.factories import bearer, make_episode, make_user, token_for
 from tests.services import ApiServer

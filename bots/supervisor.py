@@ -31,10 +31,10 @@ import orjson
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
-from backend.bots import accounts
-from backend.bots.client import RECONNECT_DELAY_S, RECONNECT_TRIES, BotError, Credentials
-from backend.bots.messages import MalformedStateError, command_message, frame_from_state
-from backend.bots.pilot import PERCEPTION_PERIOD_S
+from bots import accounts
+from bots.client import RECONNECT_DELAY_S, RECONNECT_TRIES, BotError, Credentials
+from bots.messages import MalformedStateError, command_message, frame_from_state
+from bots.pilot import PERCEPTION_PERIOD_S
 from sim_fleet.robot import workcell
 from sim_fleet.tasks import TaskProgress, get_task
 from sim_fleet.tasks.expert import ScriptedExpert

@@ -8,9 +8,9 @@ import subprocess
 import httpx
 from sqlalchemy.orm import Session
 
-from backend.bots import accounts
-from backend.bots.runner import run_bots, summarize
 from backend.config import Settings
+from bots import accounts
+from bots.runner import run_bots, summarize
 from tests.factories import bearer, make_user, token_for
 from tests.services import ApiServer
 

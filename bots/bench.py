@@ -8,7 +8,7 @@ the end. Once ``/api/health`` shows the
 robots online, N bots (one asyncio process per core, see `default_bot_processes`) queue,
 get a robot each and drive episodes for the given wall time at 30 commands per second each.
 
-The result adds to the bots' summary (see `backend.bots.runner.summarize`) the CPU each
+The result adds to the bots' summary (see `bots.runner.summarize`) the CPU each
 process used, in cores averaged over the run, which tells what dominates on a small machine,
 and how busy the whole machine was meanwhile (``cpu_cores_machine``: every process and the
 kernel).
@@ -32,7 +32,7 @@ from typing import Any, Self
 import httpx
 import numpy as np
 
-from backend.bots import accounts, runner
+from bots import accounts, runner
 from sim_fleet import bus
 from sim_fleet.bench import cpu_seconds, machine_probe_us
 

@@ -19,7 +19,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from backend.loadtest.ledger import Ledger, Request
+from bots.loadtest.ledger import Ledger, Request
 from sim_fleet.bench import cpu_seconds
 
 __all__ = ["CpuSampler", "JobSubmitter", "RestPoller"]

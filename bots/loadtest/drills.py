@@ -3,7 +3,7 @@
 `ChaosMonkey` runs two threads beside the load: a supervisor that, as ``dfactory up`` does,
 restarts any child of the private stack that died (after `backend.stack.RESTART_DELAY_S`,
 its process group killed first), and a drill thread that sends SIGKILL to each drill's
-process at its scheduled time (`backend.loadtest.chaos.schedule_drills`) and measures the
+process at its scheduled time (`bots.loadtest.chaos.schedule_drills`) and measures the
 time until the component is healthy again:
 
 - API: ``/api/health`` answers;
@@ -27,9 +27,9 @@ import httpx
 import orjson
 import redis
 
-from backend.bots.bench import PrivateStack
-from backend.loadtest.chaos import Drill, DrillResult
 from backend.stack import RESTART_DELAY_S, SUPERVISE_PERIOD_S
+from bots.bench import PrivateStack
+from bots.loadtest.chaos import Drill, DrillResult
 
 __all__ = ["ChaosMonkey", "recorder_pid"]
 

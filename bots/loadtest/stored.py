@@ -19,7 +19,7 @@ import httpx
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from backend.loadtest.ledger import JobRecord, PlatformRecord
+from bots.loadtest.ledger import JobRecord, PlatformRecord
 
 __all__ = ["PlatformTimes", "read_platform", "wait_for_jobs"]
 

@@ -22,8 +22,8 @@ import httpx
 import numpy as np
 import redis
 
-from backend.bots.pilot import Pilot
-from backend.bots.style import OperatorStyle, sample_style
+from bots.pilot import Pilot
+from bots.style import OperatorStyle, sample_style
 from sim_fleet import bus
 from sim_fleet.episode_stats import MotionTrace
 from sim_fleet.recording import EpisodeRecorder

@@ -21,7 +21,7 @@ the CPU of the stack's processes is not measured.
 
 With ``chaos`` (a private stack only), fault drills run during the window: each process of
 `chaos.DRILLS` is killed once at a seeded time and restarted as ``dfactory up`` would
-(`backend.loadtest.drills`); the result adds one report per drill (``drills``) and the
+(`bots.loadtest.drills`); the result adds one report per drill (``drills``) and the
 episodes the restarted shards recovered (``episodes_recovered``).
 """
 
@@ -41,23 +41,23 @@ from typing import Any
 
 import httpx
 
-from backend.bots import accounts
-from backend.bots import runner as tutor_runner
-from backend.bots.bench import PrivateStack, ShardTimingSampler, default_bot_processes
-from backend.bots.client import Credentials
-from backend.bots.labeler import KINDS
-from backend.bots.labeler_runner import run_labelers
-from backend.bots.supervisor import (
+from bots import accounts
+from bots import runner as tutor_runner
+from bots.bench import PrivateStack, ShardTimingSampler, default_bot_processes
+from bots.client import Credentials
+from bots.labeler import KINDS
+from bots.labeler_runner import run_labelers
+from bots.loadtest.chaos import DRILLS, schedule_drills, summarize_drills
+from bots.loadtest.clients import CpuSampler, JobSubmitter, RestPoller
+from bots.loadtest.drills import RECOVERY_TIMEOUT_S, ChaosMonkey
+from bots.loadtest.ledger import Ledger, compare
+from bots.loadtest.stored import PlatformTimes, read_platform, wait_for_jobs
+from bots.supervisor import (
     SUPERVISOR_PREFIX,
     SUPERVISOR_ROLE,
     SUPERVISOR_TOKEN_NAME,
     run_supervisors,
 )
-from backend.loadtest.chaos import DRILLS, schedule_drills, summarize_drills
-from backend.loadtest.clients import CpuSampler, JobSubmitter, RestPoller
-from backend.loadtest.drills import RECOVERY_TIMEOUT_S, ChaosMonkey
-from backend.loadtest.ledger import Ledger, compare
-from backend.loadtest.stored import PlatformTimes, read_platform, wait_for_jobs
 
 __all__ = ["LoadTestConfig", "LoadTestRun", "run_loadtest"]
 

@@ -5,16 +5,16 @@ without robots: a private Redis, a migrated and seeded SQLite database and the A
 its own process group) in a temporary directory, then:
 
 1. records ``episodes`` varied demonstrations of the given tasks by bot tutors in this
-   process (``backend.bots.demonstrations``: sampled operator styles with pauses, fumbles
+   process (``bots.demonstrations``: sampled operator styles with pauses, fumbles
    and failures; the fleet's recorder writes the files), and announces them on
    ``fleet:events`` as a shard does, where the API's event consumer registers them;
 2. raises every task's label targets to the number of labelers (at most 100), so the
    queue does not run dry within the window (each labeler may label each episode once
    per kind);
-3. runs N bot labelers (``backend.bots.labeler``) for the given wall time, each watching
+3. runs N bot labelers (``bots.labeler``) for the given wall time, each watching
    ``speedup`` times faster than a person, and counts what the API stores.
 
-The result is the labelers' summary (``backend.bots.labeler_runner.summarize_labelers``)
+The result is the labelers' summary (``bots.labeler_runner.summarize_labelers``)
 plus the CPU each process used, in cores averaged over the labeling window, how busy the
 whole machine was (``cpu_cores_machine``), and ``machine_probe_us`` before and after.
 """
@@ -35,12 +35,12 @@ from sqlalchemy import select
 
 from backend.auth import service as auth_service
 from backend.auth.models import Role, User
-from backend.bots import accounts
-from backend.bots.bench import PrivateStack, machine_busy_s
-from backend.bots.demonstrations import announce, record_demonstrations, wait_until_registered
-from backend.bots.labeler import KINDS
-from backend.bots.labeler_runner import run_bot_labelers
 from backend.db import make_engine, make_session_factory, session_scope
+from bots import accounts
+from bots.bench import PrivateStack, machine_busy_s
+from bots.demonstrations import announce, record_demonstrations, wait_until_registered
+from bots.labeler import KINDS
+from bots.labeler_runner import run_bot_labelers
 from sim_fleet.bench import cpu_seconds, machine_probe_us
 
 DEFAULT_TASKS = ("pick_place", "handover", "pack_items")

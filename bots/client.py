@@ -26,9 +26,9 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 from websockets.protocol import State
 
-from backend.bots.messages import command_message, frame_from_state
-from backend.bots.pilot import Pilot
-from backend.bots.style import OperatorStyle
+from bots.messages import command_message, frame_from_state
+from bots.pilot import Pilot
+from bots.style import OperatorStyle
 
 SESSION_COOKIE = "dfactory_session"
 # A 'start' waits behind the commands already queued on the socket; allow for a backlog.

@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from backend.bots import labeler_noise as nm
-from backend.bots.labeler_noise import LabelerNoise
 from backend.labeling.ground_truth import Moment
+from bots import labeler_noise as nm
+from bots.labeler_noise import LabelerNoise
 
 CAREFUL = LabelerNoise(
     bias=0.0,

@@ -7,7 +7,7 @@ import itertools
 
 import pytest
 
-from backend.loadtest.chaos import (
+from bots.loadtest.chaos import (
     DRILLS,
     LEAD_FRACTION,
     TAIL_FRACTION,

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from backend.loadtest.ledger import Ledger, percentile, rate_per_minute
-from backend.loadtest.stored import PlatformTimes
+from bots.loadtest.ledger import Ledger, percentile, rate_per_minute
+from bots.loadtest.stored import PlatformTimes
 
 __all__ = ["bin_width_s", "build_series", "write_report"]
 

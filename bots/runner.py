@@ -22,9 +22,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from backend.bots import accounts
-from backend.bots.client import BotClient, BotReport, Credentials
-from backend.bots.style import sample_style
+from bots import accounts
+from bots.client import BotClient, BotReport, Credentials
+from bots.style import sample_style
 from sim_fleet.collector import freeze_long_lived
 
 AuthMode = Literal["password", "token"]

@@ -6,7 +6,7 @@ a task and kind with something to label, and takes a stint of items there: ``GET
 and its replay (``GET /api/episodes/{id}/replay``, blind for comparisons, revalidated with
 the ETag it holds like a browser). It "watches" for the time a person of its pace would
 (divided by ``speedup``), answers from the episode's ground truth seen through its noise
-model (``backend.bots.labeler_noise``), and submits the label, reporting that time as
+model (``bots.labeler_noise``), and submits the label, reporting that time as
 ``seconds_spent``. It never labels an episode it recorded itself (the queue should never
 offer one; the bot counts it if it does).
 
@@ -27,10 +27,10 @@ from typing import Any
 import httpx
 import numpy as np
 
-from backend.bots import labeler_noise as nm
-from backend.bots.labeler_noise import LabelerNoise
 from backend.labeling.ground_truth import EpisodeTruth, assess_episode
 from backend.replay.wire import PayloadError, decode_payload
+from bots import labeler_noise as nm
+from bots.labeler_noise import LabelerNoise
 
 KINDS = ("mcq", "quality", "thumbs", "markers", "comparison")
 EPISODE_PATHS = {

@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from backend.bots.messages import MalformedStateError, command_message, frame_from_state
-from backend.bots.pilot import Pilot
-from backend.bots.style import OperatorStyle
+from bots.messages import MalformedStateError, command_message, frame_from_state
+from bots.pilot import Pilot
+from bots.style import OperatorStyle
 from sim_fleet.frames import RobotFrame
 from sim_fleet.tasks import TaskProgress, get_task
 from sim_fleet.world import World

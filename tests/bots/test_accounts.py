@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 
 from backend.auth import service as auth_service
 from backend.auth.models import User
-from backend.bots.accounts import bot_password, ensure_bot_users
+from bots.accounts import bot_password, ensure_bot_users
 
 SECRET = "s3cret-for-bots"
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend.bots.style import (
+from bots.style import (
     EpisodePlan,
     OperatorStyle,
     fumble_pose,
@@ -33,8 +33,6 @@ from sim_fleet.tasks.expert import ScriptedExpert
 
 # After the planner's last step the operator looks for this long before calling the result.
 SETTLE_S = 0.3
-# An episode still running after this multiple of its expected duration is given up.
-TIME_LIMIT_FACTOR = 3.0
 MAX_FUMBLES_PER_EPISODE = 2
 # Subtask detection and the pace are refreshed at 10 Hz of episode time, like the shard's
 # own detection: a person's perception is no faster, and the planner itself runs every tick.
@@ -103,7 +101,7 @@ class Pilot:
         self.object_names = object_names
         self.rng = rng
         expected_s = self.task.nominal_duration_s / style.speed + style.reaction_s
-        self.time_limit_s = TIME_LIMIT_FACTOR * expected_s + 5.0
+        self.time_limit_s = self.task.time_limit_s(expected_s)
         self.plan: EpisodePlan = plan_episode(style, rng, self.task.nominal_duration_s)
         self.pauses = sample_pauses(style, rng, self.time_limit_s)
         self.expert = ScriptedExpert(self.task, object_names, speed=1.0)

@@ -20,9 +20,9 @@ from sqlalchemy.exc import IntegrityError
 
 from backend.auth import service as auth_service
 from backend.auth.models import ApiToken, Role, User
-from backend.bots.client import Credentials
 from backend.db import make_engine, make_session_factory, session_scope
 from backend.kit.errors import Conflict
+from bots.client import Credentials
 
 BOT_ROLE = Role.tutor.value
 TOKEN_NAME = "bot tutor run"

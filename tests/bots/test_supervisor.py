@@ -17,10 +17,10 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.auth.models import ApiToken, User
-from backend.bots.client import Credentials
-from backend.bots.supervisor import run_supervisors, summarize
 from backend.config import Settings
 from backend.supervision.bench import register_baseline
+from bots.client import Credentials
+from bots.supervisor import run_supervisors, summarize
 from tests.factories import bearer, make_user, token_for
 from tests.services import ApiServer
 from tests.sim_fleet.pilot.test_pilot import _robots, _wait

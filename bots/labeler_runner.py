@@ -19,11 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from backend.bots import accounts
-from backend.bots.client import RECONNECT_DELAY_S, RECONNECT_TRIES, Credentials
-from backend.bots.labeler import KINDS, LabelerBot, LabelerReport
-from backend.bots.labeler_noise import quality_band, sample_noise
-from backend.bots.runner import _event_loop_runner
+from bots import accounts
+from bots.client import RECONNECT_DELAY_S, RECONNECT_TRIES, Credentials
+from bots.labeler import KINDS, LabelerBot, LabelerReport
+from bots.labeler_noise import quality_band, sample_noise
+from bots.runner import _event_loop_runner
 
 ARRIVAL_INTERVAL_S = 0.05
 # Comparisons of episodes closer than this in true quality are not scored for agreement.

@@ -66,8 +66,8 @@ def loadtest_command(
 ) -> None:
     """Run tutors, labelers, supervisors, REST clients and jobs at once; compare what each
     bot did with what the platform stored, and write an HTML report."""
-    from backend.loadtest.report import build_series, write_report
-    from backend.loadtest.runner import LoadTestConfig, run_loadtest
+    from bots.loadtest.report import build_series, write_report
+    from bots.loadtest.runner import LoadTestConfig, run_loadtest
 
     try:
         config = LoadTestConfig(

@@ -5,9 +5,9 @@ from __future__ import annotations
 import datetime as dt
 from pathlib import Path
 
-from backend.bots.demonstrations import record_demonstration
-from backend.bots.style import OperatorStyle
 from backend.labeling.ground_truth import track_moments
+from bots.demonstrations import record_demonstration
+from bots.style import OperatorStyle
 from sim_fleet.episode_reader import read_episode
 from sim_fleet.world import World
 

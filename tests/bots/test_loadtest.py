@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from backend.loadtest.ledger import JobRecord, Ledger, PlatformRecord, Request, compare
-from backend.loadtest.report import build_series, write_report
-from backend.loadtest.stored import PlatformTimes
+from bots.loadtest.ledger import JobRecord, Ledger, PlatformRecord, Request, compare
+from bots.loadtest.report import build_series, write_report
+from bots.loadtest.stored import PlatformTimes
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -10,11 +10,11 @@ import httpx
 import redis
 from sqlalchemy.orm import Session
 
-from backend.bots.client import Credentials
-from backend.bots.demonstrations import announce, record_demonstrations, wait_until_registered
-from backend.bots.labeler import KINDS
-from backend.bots.labeler_runner import comparison_agreement, run_labelers, summarize_labelers
 from backend.config import Settings
+from bots.client import Credentials
+from bots.demonstrations import announce, record_demonstrations, wait_until_registered
+from bots.labeler import KINDS
+from bots.labeler_runner import comparison_agreement, run_labelers, summarize_labelers
 from tests.factories import bearer, make_user, token_for
 from tests.services import ApiServer
 

@@ -3,7 +3,7 @@ drill's report says.
 
 Pure: no I/O. `schedule_drills` draws, from a seed, one time per drill inside the measured
 window, each drill alone in a slot of its own so that one recovery is over (or given up)
-before the next fault; `DrillResult` is what `backend.loadtest.drills` measured of one
+before the next fault; `DrillResult` is what `bots.loadtest.drills` measured of one
 drill, and `summarize_drills` the flat fields the load test's result adds.
 
 The drills, each SIGKILL then a restart as ``dfactory up`` restarts a child:

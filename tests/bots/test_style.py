@@ -8,8 +8,8 @@ import itertools
 import numpy as np
 import pytest
 
-from backend.bots import style as st
-from backend.bots.style import OperatorStyle, sample_style
+from bots import style as st
+from bots.style import OperatorStyle, sample_style
 
 RANGES = {
     "speed": st.SPEED_RANGE,
