@@ -12,10 +12,13 @@ WORKDIR /app
 # torch first and pinned to the CPU wheel index, so no CUDA build is pulled in.
 RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
 COPY pyproject.toml README.md ./
+COPY kit kit
+COPY cli cli
 COPY backend backend
 COPY workers workers
 COPY sim_fleet sim_fleet
 COPY bots bots
+COPY viewer viewer
 COPY webui webui
 COPY migrations migrations
 RUN pip install --no-cache-dir . \

@@ -21,8 +21,9 @@ run: $(STAMP)
 	$(BIN)/dfactory up
 
 lint: $(STAMP)
-	$(BIN)/ruff check backend bots workers sim_fleet tests
-	$(BIN)/ruff format --check backend bots workers sim_fleet tests
+	$(BIN)/ruff check kit cli backend bots viewer workers sim_fleet tests
+	$(BIN)/ruff format --check kit cli backend bots viewer workers sim_fleet tests
+	$(BIN)/lint-imports --no-logo
 
 typecheck: $(STAMP)
 	$(BIN)/mypy

@@ -28,12 +28,6 @@ from backend.fleet.router import router as fleet_router
 from backend.health.monitor import HealthMonitor
 from backend.health.router import router as health_router
 from backend.jobs.router import router as jobs_router
-from backend.kit.body_limit import BodyLimitMiddleware
-from backend.kit.errors import install_error_handlers
-from backend.kit.openapi import document_errors
-from backend.kit.ratelimit import ConcurrencyGate
-from backend.kit.redis import connect
-from backend.kit.security_headers import API_DOCS_POLICY, SecurityHeaders
 from backend.labeling.router import router as labeling_router
 from backend.leaderboards.moments import MomentStore
 from backend.leaderboards.router import router as leaderboards_router
@@ -54,6 +48,12 @@ from backend.teleop.router import ws_router as teleop_ws_router
 from backend.viewer.router import client_router as viewer_client_router
 from backend.viewer.router import router as viewer_router
 from backend.webui.router import router as pages_router
+from kit.body_limit import BodyLimitMiddleware
+from kit.errors import install_error_handlers
+from kit.openapi import document_errors
+from kit.ratelimit import ConcurrencyGate
+from kit.redis import connect
+from kit.security_headers import API_DOCS_POLICY, SecurityHeaders
 from sim_fleet import bus
 
 WEBUI_DIR = Path(__file__).resolve().parent.parent / "webui"

@@ -97,6 +97,13 @@ class Settings(BaseSettings):
     )
     fleet_robots: int = Field(default=10, ge=0, le=1000, description="robots per fleet shard")
     fleet_shards: int = Field(default=1, ge=0, le=64)
+    fleet_size: int = Field(
+        default=100,
+        ge=0,
+        le=10_000,
+        description="robots dfactory up starts, in the shards the machine holds in real time "
+        "(used when neither fleet_robots nor fleet_shards is set)",
+    )
     pilot_runners: int = Field(
         default=1, ge=0, le=16, description="policy runners (dfactory pilot) dfactory up starts"
     )

@@ -135,17 +135,3 @@ def session_scope(factory: sessionmaker[Session]) -> Iterator[Session]:
         raise
     finally:
         session.close()
-
-
-def import_all_models() -> None:
-    """Import every domain's models so ``Base.metadata`` is complete (Alembic, tests)."""
-    import backend.auth.models
-    import backend.datasets.models
-    import backend.episodes.models
-    import backend.fleet.models
-    import backend.jobs.models
-    import backend.labeling.models
-    import backend.policies.models
-    import backend.queue.models
-    import backend.rewards.models
-    import backend.supervision.models  # noqa: F401

@@ -7,7 +7,7 @@ from sqlalchemy import text
 
 from backend.config import Settings
 from backend.db import make_engine
-from backend.kit.redis import connect, port_is_free, redact_url
+from kit.redis import connect, port_is_free, redact_url
 
 
 class PreflightError(Exception):

@@ -28,8 +28,8 @@ from pathlib import Path
 import httpx
 
 from backend.config import VAR_DIR, Settings
-from backend.kit.redis import redact_url, start_redis_server
 from backend.preflight import PreflightError, check_database, check_port, check_redis
+from kit.redis import redact_url, start_redis_server
 
 STOP_GRACE_S = 10.0
 RESTART_DELAY_S = 0.5
@@ -139,7 +139,7 @@ def _signal_group(proc: subprocess.Popen[bytes], sig: int) -> None:
 
 
 def _dfactory(*args: str) -> list[str]:
-    return [sys.executable, "-m", "backend.cli", *args]
+    return [sys.executable, "-m", "cli", *args]
 
 
 def wait_healthy(stack: Stack, url: str, timeout_s: float) -> dict[str, object]:
@@ -164,6 +164,22 @@ def wait_healthy(stack: Stack, url: str, timeout_s: float) -> dict[str, object]:
             pass
         time.sleep(0.25)
     raise PreflightError(f"stack not healthy after {timeout_s:.0f} s: {last}")
+
+
+def fleet_layout(settings: Settings) -> list[int]:
+    """Robots per shard: ``fleet_shards`` × ``fleet_robots`` when either is set, else
+    ``fleet_size`` robots in the shards this machine holds in real time (printed)."""
+    if {"fleet_robots", "fleet_shards"} & settings.model_fields_set:
+        layout = [settings.fleet_robots] * settings.fleet_shards
+        print(f"fleet      {sum(layout)} robots in {len(layout)} shard(s) (as configured)")
+        return layout
+    from sim_fleet.bench import machine_probe_us
+    from sim_fleet.capacity import plan_fleet
+
+    probe = machine_probe_us()
+    plan = plan_fleet(settings.fleet_size, probe, os.cpu_count() or 1, settings.fleet_control_hz)
+    print(f"fleet      {plan.describe(probe, settings.fleet_control_hz)}", flush=True)
+    return list(plan.per_shard)
 
 
 def run_stack(settings: Settings, *, health_timeout_s: float = 90.0) -> int:
@@ -209,10 +225,10 @@ def run_stack(settings: Settings, *, health_timeout_s: float = 90.0) -> int:
 
         stack.spawn("api", _dfactory("api"), env)
         stack.spawn("worker", _dfactory("worker"), env)
-        for shard in range(settings.fleet_shards):
+        for shard, robots in enumerate(fleet_layout(settings)):
             stack.spawn(
                 f"fleet shard {shard}",
-                _dfactory("fleet", "--robots", str(settings.fleet_robots), "--shard", str(shard)),
+                _dfactory("fleet", "--robots", str(robots), "--shard", str(shard)),
                 env,
             )
         for runner in range(settings.pilot_runners):

@@ -13,6 +13,7 @@ import hashlib
 import hmac
 import multiprocessing
 import os
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 
 from sqlalchemy import select
@@ -21,8 +22,8 @@ from sqlalchemy.exc import IntegrityError
 from backend.auth import service as auth_service
 from backend.auth.models import ApiToken, Role, User
 from backend.db import make_engine, make_session_factory, session_scope
-from backend.kit.errors import Conflict
 from bots.client import Credentials
+from kit.errors import Conflict
 
 BOT_ROLE = Role.tutor.value
 TOKEN_NAME = "bot tutor run"
@@ -114,6 +115,17 @@ def ensure_bot_users(
         for future in futures:
             future.result()
     return wanted
+
+
+def user_ids(database_url: str, usernames: Sequence[str]) -> dict[str, int]:
+    """The database ids of these accounts, by username (missing ones are absent)."""
+    engine = make_engine(database_url)
+    try:
+        with make_session_factory(engine)() as db:
+            rows = db.execute(select(User.username, User.id).where(User.username.in_(usernames)))
+            return {name: user_id for name, user_id in rows}
+    finally:
+        engine.dispose()
 
 
 def password_credentials(secret_key: str, usernames: list[str]) -> list[Credentials]:

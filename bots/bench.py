@@ -1,12 +1,13 @@
 """``dfactory bench teleop``: N bot tutors teleoperating N robots through the public protocol.
 
 Unless given the URL of a running stack, the benchmark starts its own on free ports in a
-temporary directory: a private Redis, a migrated and seeded SQLite database, the API
-(``dfactory api``) and N robots in one or more fleet shards (``dfactory fleet``, ``--shards``;
-one by default), each process in its own process group so that all of them are stopped at
-the end. Once ``/api/health`` shows the
-robots online, N bots (one asyncio process per core, see `default_bot_processes`) queue,
-get a robot each and drive episodes for the given wall time at 30 commands per second each.
+temporary directory: a private Redis, a migrated and seeded SQLite database (or a throwaway
+PostgreSQL cluster, `PrivateStack.postgres`), the API (``dfactory api``; one or more
+replicas, `PrivateStack.api_replicas`) and N robots in one or more fleet shards
+(``dfactory fleet``, ``--shards``; one by default), each process in its own process group
+so that all of them are stopped at the end. Once ``/api/health`` shows the robots online,
+N bots (one asyncio process per core, see `default_bot_processes`) queue, get a robot each
+and drive episodes for the given wall time at 30 commands per second each.
 
 The result adds to the bots' summary (see `bots.runner.summarize`) the CPU each
 process used, in cores averaged over the run, which tells what dominates on a small machine,
@@ -33,8 +34,10 @@ import httpx
 import numpy as np
 
 from bots import accounts, runner
+from bots.postgres import PostgresCluster
 from sim_fleet import bus
 from sim_fleet.bench import cpu_seconds, machine_probe_us
+from sim_fleet.capacity import split_robots
 
 STOP_GRACE_S = 15.0
 HEALTH_TIMEOUT_S = 120.0
@@ -53,7 +56,11 @@ class PrivateStack:
     """Redis, the API and the fleet shards, started for one benchmark run.
 
     The robots are split evenly over the shards (the first ones get one more); with no
-    robots there is no fleet, only Redis and the API.
+    robots there is no fleet, only Redis and the API. With `postgres` the database is a
+    throwaway PostgreSQL cluster in `root` (`bots.postgres`), stopped with the stack; with
+    `api_replicas` above 1 the API runs as that many processes on ports of their own
+    (``api``, ``api1``, …; ``urls``), sharing the database, Redis and the storage folder.
+    ``url`` is the first replica's.
     """
 
     root: Path
@@ -67,24 +74,56 @@ class PrivateStack:
     redis_url: str = ""
     argv: dict[str, list[str]] = field(default_factory=dict)
     redis_port: int = 0
+    postgres: bool = False
+    api_replicas: int = 1
+    urls: list[str] = field(default_factory=list)
+    cluster: PostgresCluster | None = None
+
+    @property
+    def database(self) -> str:
+        """``postgresql`` or ``sqlite``: the database the stack runs on."""
+        return "postgresql" if self.postgres else "sqlite"
+
+    @property
+    def api_names(self) -> list[str]:
+        """The API replicas' child names: ``api``, ``api1``, …"""
+        return ["api" if r == 0 else f"api{r}" for r in range(self.api_replicas)]
 
     def start(self) -> None:
+        """Start every process (class docstring); `stop` stops what started, even after a
+        failure here.
+
+        Raises:
+            bots.postgres.PostgresMissingError: `postgres` without PostgreSQL's server tools.
+            RuntimeError: the PostgreSQL cluster did not start.
+        """
         from backend import migrate
         from backend.db import make_engine, make_session_factory, session_scope
-        from backend.kit.redis import free_port, start_redis_server
         from backend.seed import seed_tasks
+        from kit.redis import free_port, start_redis_server
 
-        redis_port, api_port = free_port(), free_port()
+        if self.api_replicas < 1:
+            raise ValueError(f"api_replicas must be 1 or more, got {self.api_replicas}")
+        if self.postgres:
+            # First: a missing PostgreSQL fails the run before anything else starts.
+            self.cluster = PostgresCluster(self.root / "postgres")
+            self.database_url = self.cluster.start()
+        else:
+            self.database_url = f"sqlite:///{self.root / 'dfactory.db'}"
+        redis_port = free_port()
+        api_ports = [free_port() for _ in range(self.api_replicas)]
         self.redis_port = redis_port
         self.processes["redis"] = start_redis_server(redis_port, self.root / "redis")
-        self.database_url = f"sqlite:///{self.root / 'dfactory.db'}"
         self.redis_url = f"redis://127.0.0.1:{redis_port}/0"
         migrate.upgrade(self.database_url)
         engine = make_engine(self.database_url)
         for db in session_scope(make_session_factory(engine)):
             seed_tasks(db)
         engine.dispose()
-        children = [("api", ["api", "--port", str(api_port)])]
+        children = [
+            (name, ["api", "--port", str(port)])
+            for name, port in zip(self.api_names, api_ports, strict=True)
+        ]
         per_shard = split_robots(self.robots, self.shards) if self.robots else []
         for shard, robots in enumerate(per_shard):
             args = ["fleet", "--robots", str(robots), "--shard", str(shard)]
@@ -93,7 +132,8 @@ class PrivateStack:
             children.append((f"fleet{shard}", args))
         for name, args in children:
             self.spawn(name, args)
-        self.url = f"http://127.0.0.1:{api_port}"
+        self.urls = [f"http://127.0.0.1:{port}" for port in api_ports]
+        self.url = self.urls[0]
 
     def env(self) -> dict[str, str]:
         """The environment of the stack's ``dfactory`` children."""
@@ -112,7 +152,7 @@ class PrivateStack:
         self.argv[name] = list(args)
         log = open(self.root / f"{name}.log", "ab")  # noqa: SIM115 - the child owns it
         proc = subprocess.Popen(
-            [sys.executable, "-m", "backend.cli", *args],
+            [sys.executable, "-m", "cli", *args],
             env=self.env(),
             stdout=log,
             stderr=log,
@@ -131,7 +171,7 @@ class PrivateStack:
             KeyError: no child of that name.
             RuntimeError: Redis did not start again.
         """
-        from backend.kit.redis import start_redis_server
+        from kit.redis import start_redis_server
 
         old = self.processes[name]
         with contextlib.suppress(ProcessLookupError, PermissionError):
@@ -143,7 +183,7 @@ class PrivateStack:
         return self.spawn(name, self.argv[name])
 
     def wait_until_ready(self, timeout_s: float = HEALTH_TIMEOUT_S) -> None:
-        """Return once the API answers and every robot (if there are any) is online.
+        """Return once every API replica answers and every robot (if any) is online.
 
         Raises:
             RuntimeError: a process died or the stack was not ready in time (with its log).
@@ -154,11 +194,14 @@ class PrivateStack:
                 if proc.poll() is not None:
                     raise RuntimeError(f"{name} exited with {proc.returncode}: {self.log(name)}")
             with contextlib.suppress(httpx.HTTPError, ValueError, KeyError, TypeError):
-                fleet = httpx.get(f"{self.url}/api/health", timeout=5.0).json()["components"]
+                components = [
+                    httpx.get(f"{url}/api/health", timeout=5.0).json()["components"]
+                    for url in self.urls or [self.url]
+                ]
                 if self.robots == 0:
                     return
-                online = fleet["fleet"]["detail"]["robots_online"]
-                if fleet["fleet"]["status"] == "ok" and online >= self.robots:
+                fleet = components[0]["fleet"]
+                if fleet["status"] == "ok" and fleet["detail"]["robots_online"] >= self.robots:
                     return
             time.sleep(0.5)
         raise RuntimeError(f"stack not ready after {timeout_s:.0f} s: {self.log('api')}")
@@ -169,10 +212,11 @@ class PrivateStack:
 
     def stop(self) -> None:
         """SIGTERM every process group (those added by `spawn` and the fleet first, then the
-        API, Redis last), then SIGKILL."""
+        API replicas, Redis and PostgreSQL last), then SIGKILL."""
         fleets = [name for name in self.processes if name.startswith("fleet")]
-        others = [n for n in self.processes if n not in {*fleets, "api", "redis"}]
-        for name in (*others, *fleets, "api", "redis"):
+        apis = self.api_names
+        others = [n for n in self.processes if n not in {*fleets, *apis, "redis"}]
+        for name in (*others, *fleets, *apis, "redis"):
             proc = self.processes.get(name)
             if proc is None:
                 continue
@@ -189,6 +233,8 @@ class PrivateStack:
                 else:
                     os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+        if self.cluster is not None:
+            self.cluster.stop()
 
 
 class HeartbeatSampler:
@@ -257,13 +303,6 @@ class ShardTimingSampler(HeartbeatSampler):
             )
             for name in names
         }
-
-
-def split_robots(robots: int, shards: int) -> list[int]:
-    """Robots per shard: `robots` split as evenly as possible over `shards` (at most one
-    shard per robot)."""
-    shards = max(1, min(shards, robots))
-    return [robots // shards + (1 if k < robots % shards else 0) for k in range(shards)]
 
 
 def default_bot_processes(sessions: int) -> int:

@@ -76,7 +76,11 @@ class BotReport:
         to_server_ms: per latency sample, the part until the shard published the state
             (its ``t_server``): client → API → shard → the tick that applied it → publish.
         commands_sent: command messages sent.
-        finished: (episode id, outcome) of every episode the bot finished.
+        finished: (episode id, outcome) of every episode the bot sent ``finish`` for.
+        acknowledged: ids of the episodes the server announced as ended and registered
+            (its ``episode`` ``finished`` message): what the platform confirmed it kept.
+        driven: ids of every episode the bot drove, finished or not (a session that
+            dropped mid-episode leaves one the platform must still end).
         registered: ids of finished episodes that ``GET /api/episodes`` lists as ended.
         subtasks_pressed: subtask buttons pressed.
         fumbles: fumbled (and redone) grasps.
@@ -86,6 +90,8 @@ class BotReport:
             the server's ``episode`` ``finished`` message (sent once the registry row is
             committed) in [s].
         reconnects: sessions opened again after one dropped.
+        finishes_resent: ``finish`` messages sent again on a new session, for an episode
+            its robot still recorded after the earlier ``finish`` was lost (`_finish_lost`).
     """
 
     username: str
@@ -93,6 +99,8 @@ class BotReport:
     to_server_ms: list[float] = field(default_factory=list)
     commands_sent: int = 0
     finished: list[tuple[str, str]] = field(default_factory=list)
+    acknowledged: set[str] = field(default_factory=set)
+    driven: list[str] = field(default_factory=list)
     registered: set[str] = field(default_factory=set)
     subtasks_pressed: int = 0
     fumbles: int = 0
@@ -100,6 +108,7 @@ class BotReport:
     driving_s: float = 0.0
     registration_delays_s: list[float] = field(default_factory=list)
     reconnects: int = 0
+    finishes_resent: int = 0
 
 
 class BotClient:
@@ -173,6 +182,7 @@ class BotClient:
             self.report.errors.append(str(exc))
         except (OSError, ConnectionClosed, httpx.HTTPError) as exc:
             self.report.errors.append(f"{type(exc).__name__}: {exc}")
+        self.report.acknowledged = set(self._registered_at)
         self.report.registration_delays_s = [
             self._registered_at[episode_id] - sent_at
             for episode_id, sent_at in self._finish_sent_at.items()
@@ -254,6 +264,7 @@ class BotClient:
             receiver = asyncio.create_task(self._receive(ws))
             try:
                 await self._send({"type": "join", "tasks": [self.task]})
+                await self._finish_lost()
                 await self._drive()
                 await self._await_registrations(REGISTRY_WAIT_S)
                 await self._leave()
@@ -261,6 +272,27 @@ class BotClient:
                 receiver.cancel()
                 with contextlib.suppress(asyncio.CancelledError, ConnectionClosed):
                     await receiver
+
+    async def _finish_lost(self) -> None:
+        """Send ``finish`` again for an episode whose robot still records it.
+
+        A ``finish`` the API lost (it stopped before acting on it) leaves the episode
+        recording, never acknowledged; the ``start`` that follows would end it as a failure.
+        An episode counts once the server acknowledged it, so one the first state of this
+        session shows still driven is finished again, with the outcome sent before.
+        """
+        lost = {e: outcome for e, outcome in self.report.finished if e not in self._registered_at}
+        if not lost:
+            return
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while self._state is None or not self._assigned.is_set():
+            if time.monotonic() > deadline:
+                return  # not given a robot back: that one was released, ending the episode
+            await asyncio.sleep(self.period_s / 3)
+        episode_id = str(self._state.get("episode_id"))
+        if self._state.get("state") in DRIVEN_STATES and episode_id in lost:
+            await self._send({"type": "finish", "outcome": lost[episode_id]})
+            self.report.finishes_resent += 1
 
     async def _await_registrations(self, wait_s: float) -> None:
         """Stay connected until the server has announced every finished episode as
@@ -346,6 +378,7 @@ class BotClient:
             driving_since = driving_since or time.monotonic()
             await self._send({"type": "start"})
             episode_id = await self._wait_for_episode(done_ids)
+            self.report.driven.append(episode_id)
             pilot = Pilot(self.task, self.style, np.random.default_rng([self.seed, self._number]))
             outcome = await self._drive_episode(episode_id, pilot, limit)
             done_ids.add(episode_id)

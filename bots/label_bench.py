@@ -31,10 +31,9 @@ from typing import Any
 
 import httpx
 import redis
-from sqlalchemy import select
 
 from backend.auth import service as auth_service
-from backend.auth.models import Role, User
+from backend.auth.models import Role
 from backend.db import make_engine, make_session_factory, session_scope
 from bots import accounts
 from bots.bench import PrivateStack, machine_busy_s
@@ -50,16 +49,6 @@ ADMIN_USERNAME = "bench-admin"
 # "never your own episode" is exercised.
 TUTORS = 4
 LABELERS_WHO_RECORD = 2
-
-
-def _user_ids(database_url: str, usernames: Sequence[str]) -> dict[str, int]:
-    engine = make_engine(database_url)
-    try:
-        with make_session_factory(engine)() as db:
-            rows = db.execute(select(User.username, User.id).where(User.username.in_(usernames)))
-            return {name: user_id for name, user_id in rows}
-    finally:
-        engine.dispose()
 
 
 def _admin_token(database_url: str) -> str:
@@ -142,7 +131,7 @@ def run_label_benchmark(
                 prefix=accounts.LABELER_PREFIX,
             )
             recorders = [*tutors, *names[:LABELERS_WHO_RECORD]]
-            ids = _user_ids(stack.database_url, recorders)
+            ids = accounts.user_ids(stack.database_url, recorders)
             labeler_ids = {ids[name] for name in names[:LABELERS_WHO_RECORD]}
             headers = {"Authorization": f"Bearer {_admin_token(stack.database_url)}"}
             started = time.perf_counter()

@@ -23,7 +23,7 @@ from bots import accounts
 from bots.client import RECONNECT_DELAY_S, RECONNECT_TRIES, Credentials
 from bots.labeler import KINDS, LabelerBot, LabelerReport
 from bots.labeler_noise import quality_band, sample_noise
-from bots.runner import _event_loop_runner
+from bots.runner import BaseUrls, _event_loop_runner, replica_url
 
 ARRIVAL_INTERVAL_S = 0.05
 # Comparisons of episodes closer than this in true quality are not scored for agreement.
@@ -36,7 +36,7 @@ def labeler_seed(seed: int, index: int) -> int:
 
 
 async def run_labelers(
-    base_url: str,
+    base_url: BaseUrls,
     credentials: Sequence[Credentials],
     *,
     kinds: Sequence[str] = KINDS,
@@ -47,7 +47,8 @@ async def run_labelers(
 ) -> list[LabelerReport]:
     """Run one bot labeler per credential (each with an API token) until the time is up
     or, without `duration_s`, until nothing is left for it. Bots arrive one every
-    arrival_interval_s in [s], as labelers starting a shift do.
+    arrival_interval_s in [s], as labelers starting a shift do. With several `base_url`
+    replicas, labeler k talks to replica k mod their number.
 
     Raises:
         ValueError: a credential without a token, or kinds outside ``KINDS``.
@@ -58,7 +59,7 @@ async def run_labelers(
             raise ValueError(f"bot labeler {creds.username} needs an API token")
         bots.append(
             LabelerBot(
-                base_url,
+                replica_url(base_url, k),
                 creds.username,
                 creds.token,
                 sample_noise(labeler_seed(seed, k)),
@@ -71,12 +72,13 @@ async def run_labelers(
 
     async def arrive(k: int, bot: LabelerBot) -> LabelerReport:
         await asyncio.sleep(k * arrival_interval_s)
+        # The shift ends when it would have without a failure, not a shift after the first.
+        deadline = time.monotonic() + (duration_s or 0.0)
         report = await bot.run()
         if duration_s is None:
             return report
         # A bot stopped by a failed request (the API restarting) starts again for what is
         # left of its shift, at most RECONNECT_TRIES times; its report adds up.
-        deadline = time.monotonic() + duration_s - k * arrival_interval_s
         for _ in range(RECONNECT_TRIES):
             if len(report.errors) == 0 or time.monotonic() >= deadline - RECONNECT_DELAY_S:
                 break

@@ -28,8 +28,17 @@ from bots.style import sample_style
 from sim_fleet.collector import freeze_long_lived
 
 AuthMode = Literal["password", "token"]
+# One API, or several replicas of it that bots are spread over (`replica_url`).
+BaseUrls = str | Sequence[str]
 REGISTRY_CONCURRENCY = 4
 ARRIVAL_INTERVAL_S = 0.05
+
+
+def replica_url(base_url: BaseUrls, index: int) -> str:
+    """The API bot `index` talks to: with several replicas, each in turn (round robin)."""
+    if isinstance(base_url, str):
+        return base_url
+    return base_url[index % len(base_url)]
 
 
 def bot_seed(seed: int, index: int) -> int:
@@ -38,7 +47,7 @@ def bot_seed(seed: int, index: int) -> int:
 
 
 async def run_bots(
-    base_url: str,
+    base_url: BaseUrls,
     credentials: Sequence[Credentials],
     task: str,
     *,
@@ -53,12 +62,13 @@ async def run_bots(
 
     Bots arrive one every arrival_interval_s in [s], as tutors starting a shift do, rather
     than all logging in, connecting and queueing in the same instant. `indices` are the
-    bots' numbers in the whole run (their seeds and arrival slots); default 0, 1, ….
+    bots' numbers in the whole run (their seeds, arrival slots and, with several
+    `base_url` replicas, their replica); default 0, 1, ….
     """
     numbers = list(range(len(credentials))) if indices is None else list(indices)
     bots = [
         BotClient(
-            base_url,
+            replica_url(base_url, k),
             creds,
             task,
             sample_style(bot_seed(seed, k)),
@@ -145,7 +155,7 @@ def _event_loop_runner() -> Any:
 
 
 def _run_share(
-    base_url: str,
+    base_url: BaseUrls,
     credentials: Sequence[Credentials],
     indices: Sequence[int],
     task: str,
@@ -160,7 +170,7 @@ def _run_share(
 
 
 def _run_share_in_worker(
-    base_url: str,
+    base_url: BaseUrls,
     credentials: Sequence[Credentials],
     indices: Sequence[int],
     task: str,
@@ -175,7 +185,7 @@ def _run_share_in_worker(
 
 
 def run_bot_processes(
-    base_url: str,
+    base_url: BaseUrls,
     credentials: Sequence[Credentials],
     task: str,
     processes: int,

@@ -114,6 +114,38 @@ def sample_style(seed: int) -> OperatorStyle:
     )
 
 
+# A clumsy operator: slow, hesitant near objects, often waiting, fumbling one grasp in four
+# and giving up now and then (the low-quality end of every range above).
+CLUMSY_SPEED_RANGE = (0.5, 0.8)
+CLUMSY_APPROACH_GAIN_RANGE = (0.45, 0.55)
+CLUMSY_PAUSE_RATE_RANGE_HZ = (0.1, 0.15)
+CLUMSY_PAUSE_MAX_RANGE_S = (1.5, 2.0)
+CLUMSY_REGRASP_PROBABILITY_RANGE = (0.25, 0.3)
+CLUMSY_FAILURE_PROBABILITY_RANGE = (0.1, 0.15)
+
+
+def clumsy_style(seed: int) -> OperatorStyle:
+    """A random clumsy operator (slow, dawdling, fumbling), the same for the same seed: the
+    low-quality half of a mixed-quality demonstration set."""
+    rng = np.random.default_rng([seed, 0xC1_0B])
+
+    def uniform(bounds: tuple[float, float]) -> float:
+        return float(rng.uniform(*bounds))
+
+    return OperatorStyle(
+        speed=uniform(CLUMSY_SPEED_RANGE),
+        transit_gain=uniform(TRANSIT_GAIN_RANGE),
+        approach_gain=uniform(CLUMSY_APPROACH_GAIN_RANGE),
+        reaction_s=uniform(REACTION_RANGE_S),
+        pause_rate_hz=uniform(CLUMSY_PAUSE_RATE_RANGE_HZ),
+        pause_max_s=uniform(CLUMSY_PAUSE_MAX_RANGE_S),
+        regrasp_probability=uniform(CLUMSY_REGRASP_PROBABILITY_RANGE),
+        wrong_press_probability=uniform(WRONG_PRESS_PROBABILITY_RANGE),
+        failure_probability=uniform(CLUMSY_FAILURE_PROBABILITY_RANGE),
+        press_delay_s=uniform(PRESS_DELAY_RANGE_S),
+    )
+
+
 def pace(style: OperatorStyle, distance_m: float) -> float:
     """Clock rate the planner runs at (1 = its nominal speed) at distance_m in [m] from the
     nearest object or drop point: transit speed far away, approach speed close by."""

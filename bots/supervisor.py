@@ -35,6 +35,7 @@ from bots import accounts
 from bots.client import RECONNECT_DELAY_S, RECONNECT_TRIES, BotError, Credentials
 from bots.messages import MalformedStateError, command_message, frame_from_state
 from bots.pilot import PERCEPTION_PERIOD_S
+from bots.runner import BaseUrls, replica_url
 from sim_fleet.robot import workcell
 from sim_fleet.tasks import TaskProgress, get_task
 from sim_fleet.tasks.expert import ScriptedExpert
@@ -340,7 +341,7 @@ class BotSupervisor:
 
 
 async def run_supervisors(
-    base_url: str,
+    base_url: BaseUrls,
     credentials: Sequence[Credentials],
     *,
     duration_s: float,
@@ -350,17 +351,18 @@ async def run_supervisors(
     arrival_interval_s: float = ARRIVAL_INTERVAL_S,
 ) -> list[SupervisorReport]:
     """Run one bot supervisor per credential for `duration_s` [s], arriving one every
-    `arrival_interval_s` [s] (0: all at once)."""
+    `arrival_interval_s` [s] (0: all at once). With several `base_url` replicas,
+    supervisor k talks to replica k mod their number."""
     bots = [
         BotSupervisor(
-            base_url,
+            replica_url(base_url, k),
             creds,
             duration_s=duration_s,
             until=until,
             correction_limit_s=correction_limit_s,
             poll_s=poll_s,
         )
-        for creds in credentials
+        for k, creds in enumerate(credentials)
     ]
 
     async def arrive(k: int, bot: BotSupervisor) -> SupervisorReport:

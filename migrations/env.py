@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from alembic import context
-from backend.db import Base, import_all_models, make_engine
 
-import_all_models()
-target_metadata = Base.metadata
+from backend.all_models import metadata
+from backend.db import make_engine
+
+target_metadata = metadata
 config = context.config
 
 

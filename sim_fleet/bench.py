@@ -118,12 +118,15 @@ def run_fleet_benchmark(
     redis_url: str | None = None,
     control_hz: float = DEFAULT_CONTROL_HZ,
     idle: int = 0,
+    shards: int = 1,
 ) -> dict[str, Any]:
     """Run the benchmark; starts a private Redis unless ``redis_url`` is given.
 
     ``idle`` robots join the ``robots`` driven ones in the shard without a session; the
-    per-robot figures then count every robot of the shard."""
-    from backend.kit.redis import free_port, start_redis_server
+    per-robot figures then count every robot of the shard. With ``shards`` > 1, that many
+    such shards run at once, each in its own process (as `dfactory up` runs them), timed
+    over the same window; the result adds each shard's figures and the fleet's totals."""
+    from kit.redis import free_port, start_redis_server
 
     probe_before = machine_probe_us()
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-") as tmp:
@@ -133,9 +136,13 @@ def run_fleet_benchmark(
             server = start_redis_server(port, Path(tmp) / "redis")
             redis_url = f"redis://127.0.0.1:{port}/0"
         try:
-            result = _measure(
-                robots, seconds, task, redis_url, Path(tmp) / "episodes", control_hz, idle
-            )
+            if shards == 1:
+                result = _measure(
+                    robots, seconds, task, redis_url, Path(tmp) / "episodes", control_hz, idle
+                )
+            else:
+                args = (robots, seconds, task, redis_url, Path(tmp) / "episodes", control_hz, idle)
+                result = _combine(_measure_shards(shards, *args))
         finally:
             if server is not None:
                 server.terminate()
@@ -149,6 +156,81 @@ def run_fleet_benchmark(
     }
 
 
+def _measure_child(
+    conn: Any,
+    barrier: Any,
+    shard_number: int,
+    robots: int,
+    seconds: float,
+    task: str,
+    redis_url: str,
+    episodes: Path,
+    control_hz: float,
+    idle: int,
+) -> None:
+    episodes = episodes / f"shard{shard_number}"  # each shard counts its own files
+    result = _measure(
+        robots,
+        seconds,
+        task,
+        redis_url,
+        episodes,
+        control_hz,
+        idle,
+        shard_number=shard_number,
+        barrier=barrier,
+    )
+    conn.send(result)
+    conn.close()
+
+
+def _measure_shards(shards: int, *args: Any) -> list[dict[str, Any]]:
+    """`_measure` in ``shards`` spawned processes at once, their timed windows started
+    together (a barrier after each shard's set-up); each shard's result, in shard order."""
+    ctx = mp.get_context("spawn")
+    barrier = ctx.Barrier(shards)
+    pipes, processes = [], []
+    for k in range(shards):
+        parent, child = ctx.Pipe(duplex=False)
+        process = ctx.Process(target=_measure_child, args=(child, barrier, 90 + k, *args))
+        process.start()
+        pipes.append(parent)
+        processes.append(process)
+    try:
+        return [pipe.recv() for pipe in pipes]
+    finally:
+        for process in processes:
+            process.join(timeout=30)
+            if process.is_alive():
+                process.kill()
+
+
+def _combine(per_shard: list[dict[str, Any]]) -> dict[str, Any]:
+    """The fleet's figures from its shards': the slowest shard's real-time factor, the sum
+    of their cores, CPU per robot tick over all of them."""
+    ticks = [
+        r["sim_seconds"] * r["control_hz"] * (r["robots"] + r["idle_robots"]) for r in per_shard
+    ]
+    factors = [r["real_time_factor"] for r in per_shard]
+    cpu_us = sum(r["cpu_us_per_robot_tick"] * n for r, n in zip(per_shard, ticks, strict=True))
+    return {
+        "shards": len(per_shard),
+        "robots": sum(r["robots"] for r in per_shard),
+        "idle_robots": sum(r["idle_robots"] for r in per_shard),
+        "seconds": max(r["seconds"] for r in per_shard),
+        "real_time_factor": min(factors),
+        "real_time_factor_mean": round(float(np.mean(factors)), 3),
+        "tick_p99_ms": max(r["tick_p99_ms"] for r in per_shard),
+        "cpu_cores_used": round(sum(r["cpu_cores_used"] for r in per_shard), 3),
+        "cpu_us_per_robot_tick": round(cpu_us / max(sum(ticks), 1), 2),
+        "mujoco_us_per_robot_step": round(
+            float(np.mean([r["mujoco_us_per_robot_step"] for r in per_shard])), 2
+        ),
+        "control_hz": per_shard[0]["control_hz"],
+        "per_shard": per_shard,
+    }
+
+
 def _measure(
     robots: int,
     seconds: float,
@@ -157,10 +239,15 @@ def _measure(
     episodes: Path,
     control_hz: float,
     idle: int = 0,
+    *,
+    shard_number: int = 90,
+    barrier: Any = None,
 ) -> dict[str, Any]:
     client = redis.Redis.from_url(redis_url)
     total = robots + idle
-    shard = Shard(client, shard=90, n_robots=total, episodes_dir=episodes, control_hz=control_hz)
+    shard = Shard(
+        client, shard=shard_number, n_robots=total, episodes_dir=episodes, control_hz=control_hz
+    )
     shard.start()
     driven = shard.slots[:robots]
     for slot in driven:
@@ -187,6 +274,8 @@ def _measure(
     ticks = round(seconds / shard.period_s)
     recorder_pid = shard.recorder_pid
     assert recorder_pid is not None
+    if barrier is not None:  # every shard of a multi-shard run starts its window together
+        barrier.wait()
     start_tick, wall0, cpu0 = shard.tick, time.perf_counter(), time.process_time()
     recorder_cpu0 = cpu_seconds(recorder_pid)
     shard.run(max_ticks=shard.tick + ticks)

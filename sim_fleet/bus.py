@@ -31,6 +31,8 @@ from typing import Any
 import msgpack
 import orjson
 
+from sim_fleet import contract
+
 ROBOTS_KEY = "fleet:robots"
 # Wakes the queue's matcher; it also runs periodically, so a lost hint only delays a match.
 ROBOT_FREE_CHANNEL = "fleet:robot-free"
@@ -43,27 +45,9 @@ CONTROL_MAXLEN = 1_000
 HEARTBEAT_TIMEOUT_S = 3.0
 
 ROBOT_STATES = ("idle", "resetting", "teleop", "policy", "hold", "fault")
-EVENT_KINDS = (
-    "episode_started",
-    "episode_finished",
-    "episode_recovered",
-    "fault",
-    "needs_help",
-    "intervention",
-)
-CONTROL_KINDS = (
-    "assign",
-    "release",
-    "start_episode",
-    "stop_episode",
-    "mark_subtask",
-    "camera",
-    "reset",
-    "load_policy",
-    "hold",
-    "takeover",
-    "handback",
-)
+# The kinds of events and control requests; their fields are `sim_fleet.contract`'s.
+EVENT_KINDS = contract.EVENT_KINDS
+CONTROL_KINDS = contract.CONTROL_KINDS
 
 
 def robot_id(shard: int, index: int) -> str:
@@ -92,11 +76,13 @@ def send_control(client: Any, rid: str, kind: str, **body: Any) -> None:
 
     Args:
         client: a synchronous redis-py client.
+
+    Raises:
+        ContractError: the request does not follow `sim_fleet.contract` (nothing is sent).
     """
+    fields = encode_control(kind, **body)
     pipe = client.pipeline(transaction=False)
-    pipe.xadd(
-        control_stream(rid), encode_control(kind, **body), maxlen=CONTROL_MAXLEN, approximate=True
-    )
+    pipe.xadd(control_stream(rid), fields, maxlen=CONTROL_MAXLEN, approximate=True)  # type: ignore[arg-type]
     pipe.publish(control_hint_channel(rid), b"")
     pipe.execute()
 
@@ -164,20 +150,30 @@ def decode_registry(raw: Mapping[Any, Any]) -> list[RegistryEntry]:
 
 
 def encode_event(kind: str, **fields: Any) -> dict[str, bytes]:
-    """A ``fleet:events`` entry: the kind plus a JSON body (streams hold flat string maps)."""
-    if kind not in EVENT_KINDS:
-        raise ValueError(f"unknown event kind {kind!r}; expected one of {EVENT_KINDS}")
+    """A ``fleet:events`` entry: the kind plus a JSON body (streams hold flat string maps).
+
+    The fields are checked against the event's model and written as given.
+
+    Raises:
+        ContractError: an unknown kind, or a field missing or of the wrong type.
+    """
+    contract.event_from_body(kind, fields)
     return {"kind": kind.encode(), "body": orjson.dumps(fields)}
 
 
 def decode_event(fields: Mapping[Any, Any]) -> tuple[str, dict[str, Any]]:
+    """An entry's kind and raw body, unchecked (for tools and tests; the API's consumer
+    parses entries with `contract.parse_event`)."""
     return fields[b"kind"].decode(), orjson.loads(fields[b"body"])
 
 
 def encode_control(kind: str, **fields: Any) -> dict[str, bytes]:
-    if kind not in CONTROL_KINDS:
-        raise ValueError(f"unknown control kind {kind!r}; expected one of {CONTROL_KINDS}")
-    return {"kind": kind.encode(), "body": orjson.dumps(fields)}
+    """A ``robot:{id}:control`` entry, checked against the request's model.
+
+    Raises:
+        ContractError: an unknown kind, or a field missing, unknown or of the wrong type.
+    """
+    return contract.to_fields(contract.control_from_body(kind, fields))
 
 
 decode_control = decode_event

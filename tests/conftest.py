@@ -120,7 +120,7 @@ def fleet(settings: Settings, redis_client: redis.Redis) -> Iterator[subprocess.
         "MUJOCO_GL": "egl",
     }
     proc = subprocess.Popen(
-        [sys.executable, "-m", "backend.cli", "fleet", "--robots", "2", "--shard", "0"], env=env
+        [sys.executable, "-m", "cli", "fleet", "--robots", "2", "--shard", "0"], env=env
     )
     deadline = time.monotonic() + 60
     while redis_client.hlen(bus.ROBOTS_KEY) < 2:

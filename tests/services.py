@@ -17,7 +17,7 @@ from pathlib import Path
 import uvicorn
 
 from backend.config import Settings
-from backend.kit.redis import free_port, start_redis_server
+from kit.redis import free_port, start_redis_server
 
 
 @contextlib.contextmanager
@@ -110,16 +110,17 @@ class ApiServer:
 
     def __init__(self, settings: Settings) -> None:
         from backend.app import create_app
-        from backend.cli import forwarded_header_options
+        from cli.main import forwarded_header_options, uvicorn_log_config
 
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        # Forwarded headers are handled as `dfactory api` handles them.
+        # Forwarded headers and uvicorn's logging are handled as `dfactory api` handles them.
         config = uvicorn.Config(
             create_app(settings),
             host="127.0.0.1",
             port=self.port,
             log_level="warning",
+            log_config=uvicorn_log_config(),
             **forwarded_header_options(settings),
         )
         self.server = uvicorn.Server(config)

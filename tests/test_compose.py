@@ -7,8 +7,8 @@ from pathlib import Path
 import typer.main
 import yaml
 
-from backend.cli import app
 from backend.config import setting_env_names
+from cli.main import app
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -128,7 +128,7 @@ _running: list[Heartbeat] = []
 
 def start_heartbeat(redis_url: str, name: str, concurrency: int) -> Heartbeat:
     """Start this process's heartbeat thread (once) and write the first beat at once."""
-    from backend.kit.redis import connect
+    from kit.redis import connect
 
     if not _running:
         heartbeat = Heartbeat(connect(redis_url, timeout_s=2.0), name, concurrency)

@@ -21,14 +21,14 @@ from workers.runtime import session_factory
 log = logging.getLogger(__name__)
 
 
-def reconcile_jobs(celery_app: Any = None, settings: Settings | None = None) -> list[str]:
+def reconcile_jobs(celery_app: Any, settings: Settings | None = None) -> list[str]:
     """One pass: stale running jobs back to queued, then send every job that needs a message.
 
-    Returns the ids of the jobs sent. The state change commits before any message goes out.
+    ``celery_app`` sends the messages; the caller passes it, so this module never imports
+    ``workers.celery_app`` (which starts the reconciler). Returns the ids of the jobs sent.
+    The state change commits before any message goes out.
     """
     settings = settings or get_settings()
-    if celery_app is None:
-        from workers.celery_app import app as celery_app
     to_send: list[tuple[str, str]] = []
     for db in session_scope(session_factory(settings)):
         to_send = lifecycle.requeue_stale(

@@ -15,7 +15,7 @@ from backend.auth.dependencies import AdminOnly, SupervisorOnly
 from backend.db import utcnow
 from backend.dependencies import RedisDep, SessionDep, SettingsDep
 from backend.health.monitor import HealthMonitor
-from backend.kit.errors import InvalidInput
+from kit.errors import InvalidInput
 
 router = APIRouter(prefix="/api/admin", tags=["admin"])
 

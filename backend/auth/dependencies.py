@@ -20,7 +20,7 @@ from backend.auth import service
 from backend.auth.models import ApiToken, Role, User, UserSession
 from backend.auth.revocation import Credential
 from backend.dependencies import SessionDep
-from backend.kit.errors import Forbidden, NotAuthenticated
+from kit.errors import Forbidden, NotAuthenticated
 
 SESSION_COOKIE = "dfactory_session"
 CSRF_COOKIE = "dfactory_csrf"

@@ -31,10 +31,10 @@ from backend.auth.schemas import (
 )
 from backend.config import Settings
 from backend.dependencies import RedisDep, SessionDep, SettingsDep
-from backend.kit import ratelimit
-from backend.kit.errors import Forbidden, NotAuthenticated
-from backend.kit.pagination import PageParams, page_params
-from backend.kit.schemas import DbId
+from kit import ratelimit
+from kit.errors import Forbidden, NotAuthenticated
+from kit.pagination import PageParams, page_params
+from kit.schemas import DbId
 
 router = APIRouter(prefix="/api", tags=["auth"])
 Page = Annotated[PageParams, Depends(page_params)]

@@ -7,7 +7,7 @@ import datetime as dt
 from pydantic import Field, StrictBool, model_validator
 
 from backend.auth.models import Role
-from backend.kit.schemas import DbId, IsoDatetime, ReadSchema, WriteSchema
+from kit.schemas import DbId, IsoDatetime, ReadSchema, WriteSchema
 
 USERNAME_PATTERN = r"^[a-zA-Z0-9_.-]{2,64}$"
 MAX_TOKEN_DAYS = 3650

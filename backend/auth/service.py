@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 
 from backend.auth.models import ApiToken, Role, User, UserSession
 from backend.db import utcnow, write_at_commit
-from backend.kit.errors import Conflict, Forbidden, InvalidInput, NotAuthenticated, NotFound
+from kit.errors import Conflict, Forbidden, InvalidInput, NotAuthenticated, NotFound
 
 TOKEN_PREFIX = "dft_"
 _password_hash = PasswordHash.recommended()

@@ -10,7 +10,7 @@ from backend.auth.dependencies import Staff
 from backend.datasets import service
 from backend.datasets.schemas import DatasetDetail, DatasetPublic, DatasetsPublic
 from backend.dependencies import SessionDep
-from backend.kit.pagination import PageParams, page_params
+from kit.pagination import PageParams, page_params
 
 router = APIRouter(prefix="/api", tags=["datasets"])
 Page = Annotated[PageParams, Depends(page_params)]

@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from backend.kit.schemas import DbId, IsoDatetime, ReadSchema, WriteSchema
+from kit.schemas import DbId, IsoDatetime, ReadSchema, WriteSchema
 from workers.vn import VNInputError, VNParams
 
 VN_FIELDS = tuple(f.name for f in dataclasses.fields(VNParams))

@@ -12,9 +12,9 @@ from backend.datasets.schemas import VNJobParams
 from backend.episodes.models import Episode, EpisodeStatus
 from backend.episodes.service import EpisodeFilter, filter_episodes
 from backend.fleet import service as fleet_service
-from backend.kit.errors import InvalidInput, NotFound
-from backend.kit.pagination import PageParams
 from backend.rewards.models import RewardArtifact
+from kit.errors import InvalidInput, NotFound
+from kit.pagination import PageParams
 
 # Episodes a dataset may be built from: complete files, not discarded or deleted.
 USABLE_STATUSES = (EpisodeStatus.finished, EpisodeStatus.recovered)

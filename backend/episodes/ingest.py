@@ -4,6 +4,10 @@ Reliability: the stream has a consumer group (``api``); an entry is acknowledged
 the transaction that applied it commits, so an API killed mid-episode loses nothing — the
 next consumer re-reads its pending entries first. Applying an event is idempotent (keyed by
 episode id), so a re-delivery after a crash between commit and ack changes nothing.
+
+Entries are parsed with the bus contract (`sim_fleet.contract`): one that does not follow it
+is logged, counted (`EventConsumer.malformed`) and acknowledged without effect, so a bad
+entry never holds up the ones behind it.
 """
 
 from __future__ import annotations
@@ -18,15 +22,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import orjson
 import redis
 from sqlalchemy import delete
+from sqlalchemy.exc import DataError, IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.episodes.models import Episode, EpisodeStatus, SubtaskMarker
 from backend.fleet.service import ensure_robot, get_task_by_name, record_fault
-from backend.kit.errors import NotFound
 from backend.supervision import service as supervision
-from sim_fleet import bus
+from kit.errors import NotFound
+from sim_fleet import bus, contract
 
 log = logging.getLogger("dfactory.episodes")
 # An entry unacknowledged this long is taken to belong to a dead replica [ms].
@@ -34,6 +40,12 @@ CLAIM_IDLE_MS = 30_000
 CLAIM_BATCH = 100
 # A claim pass stops after this many batches; the next pass goes on from the start.
 MAX_CLAIM_BATCHES = 10
+# An event the database refuses for what it says (a constraint, a value too long) fails the
+# same way every time: after this many tries it goes to the dead-letter stream, so the
+# events behind it are not held up (a database that is down is retried for ever instead).
+MAX_REFUSED_ATTEMPTS = 3
+DEAD_LETTER_STREAM = "fleet:events:dead"
+DEAD_LETTER_MAXLEN = 10_000
 
 EpisodeListener = Callable[[str, dict[str, Any]], None]
 
@@ -54,17 +66,20 @@ def _status_for(outcome: str | None) -> str:
     return EpisodeStatus.finished
 
 
-def _summary(storage_dir: Path, file_path: str | None, body: dict[str, Any]) -> dict[str, Any]:
+def _summary(storage_dir: Path, file_path: str | None, event: EndEvent) -> dict[str, Any]:
     """Motion statistics (path length, speeds, idle) from the shard, else from the file."""
+    finished = event if isinstance(event, contract.EpisodeFinished) else None
     summary: dict[str, Any] = {
-        "success_detected": body.get("success_detected"),
-        "subtasks_detected": body.get("subtasks_detected", []),
-        "duration_s": body.get("duration_s"),
-        "reason": body.get("reason"),
+        "success_detected": finished.success_detected if finished else None,
+        "subtasks_detected": (
+            [s.model_dump() for s in finished.subtasks_detected] if finished else []
+        ),
+        "duration_s": event.duration_s,
+        "reason": finished.reason if finished else None,
     }
-    if isinstance(body.get("motion"), dict):
+    if finished is not None and finished.motion is not None:
         # Computed by the shard from the frames it recorded: no need to read the file back.
-        summary.update(body["motion"])
+        summary.update(finished.motion)
     elif file_path:
         from sim_fleet.episode_reader import read_episode
         from sim_fleet.episode_stats import summarize_motion
@@ -77,18 +92,30 @@ def _summary(storage_dir: Path, file_path: str | None, body: dict[str, Any]) -> 
     return summary
 
 
-def _seed(body: dict[str, Any]) -> int | None:
+EpisodeEvent = contract.EpisodeStarted | contract.EpisodeFinished | contract.EpisodeRecovered
+EndEvent = contract.EpisodeFinished | contract.EpisodeRecovered
+
+
+def _metadata(event: EpisodeEvent) -> dict[str, str]:
+    """A recovered episode's file metadata (MCAP metadata values are strings); else empty."""
+    return event.metadata if isinstance(event, contract.EpisodeRecovered) else {}
+
+
+def _seed(event: EpisodeEvent) -> int | None:
     """The layout seed an event carries: ``seed`` (started, finished) or the file's metadata
-    (recovered, where MCAP metadata values are strings); None when it has none."""
-    value = body.get("seed", body.get("metadata", {}).get("seed"))
-    return None if value in (None, "") else int(value)
+    (recovered); None when it has none."""
+    if not isinstance(event, contract.EpisodeRecovered):
+        return event.seed
+    value = event.metadata.get("seed", "")
+    return int(value) if value.isdigit() else None
 
 
-def _episode(db: Session, body: dict[str, Any], episode_id: str) -> Episode:
+def _episode(db: Session, event: EpisodeEvent, episode_id: str) -> Episode:
     episode = db.get(Episode, episode_id)
     if episode is None:
-        robot_id = str(body.get("robot_id") or body.get("metadata", {}).get("robot"))
-        task_name = str(body.get("task") or body.get("metadata", {}).get("task"))
+        meta = _metadata(event)
+        robot_id = getattr(event, "robot_id", None) or meta.get("robot", "")
+        task_name = getattr(event, "task", None) or meta.get("task", "")
         ensure_robot(db, robot_id, _shard_of(robot_id))
         # Status set here, not left to the column default (applied only at the flush): the
         # event's fields are applied to a recording episode only.
@@ -108,78 +135,88 @@ def apply_event(db: Session, storage_dir: Path, kind: str, body: dict[str, Any])
     """Apply one fleet event to the database. Returns the episode id it touched, if any.
 
     A ``fault`` is kept on its robot (``last_fault_at``, ``last_fault_reason``).
+
+    Raises:
+        ContractError: the event does not follow `sim_fleet.contract` (nothing changed).
     """
-    if kind == "fault":
-        robot_id = str(body["robot_id"])
-        at = _utc(body.get("at")) or dt.datetime.now(dt.UTC)
-        reason = str(body.get("reason") or "fault without a reason")
-        record_fault(db, robot_id, _shard_of(robot_id), at, reason)
+    return apply(db, storage_dir, contract.event_from_body(kind, body))
+
+
+def apply(db: Session, storage_dir: Path, event: contract.Event) -> str | None:
+    """Apply one parsed fleet event (`apply_event`)."""
+    if isinstance(event, contract.Fault):
+        at = _utc(event.at) or dt.datetime.now(dt.UTC)
+        reason = event.reason or "fault without a reason"
+        record_fault(db, event.robot_id, _shard_of(event.robot_id), at, reason)
         return None
-    if kind in supervision.EVENT_KINDS:
-        supervision.apply_event(db, kind, body)
+    if isinstance(event, contract.NeedsHelp | contract.Intervention):
+        supervision.apply_event(db, event)
         return None
-    if kind not in ("episode_started", "episode_finished", "episode_recovered"):
-        return None
-    episode_id = str(body["episode_id"])
-    episode = _episode(db, body, episode_id)
-    meta = body.get("metadata", {})
-    tutor = body.get("tutor_id", meta.get("tutor") or None)
+    episode_id = event.episode_id
+    episode = _episode(db, event, episode_id)
+    meta = _metadata(event)
+    recovered = isinstance(event, contract.EpisodeRecovered)
+    tutor = meta.get("tutor", "") if recovered else getattr(event, "tutor_id", None)
     episode.tutor_id = int(tutor) if tutor not in (None, "") else None
-    episode.mode = str(body.get("mode") or meta.get("mode") or "teleop")
-    episode.session_id = body.get("session") or meta.get("session") or None
-    episode.policy_id = str(body.get("policy_id") or meta.get("policy_id") or "")[:36] or None
-    version = body.get("policy_version") or meta.get("policy_version") or ""
-    episode.policy_version = str(version)[:64] if episode.policy_id else None
-    seed = _seed(body)
-    if kind == "episode_started":
+    episode.mode = str(meta.get("mode") if recovered else getattr(event, "mode", "")) or "teleop"
+    session = meta.get("session") if recovered else getattr(event, "session", None)
+    episode.session_id = session or None
+    policy = meta.get("policy_id") if recovered else getattr(event, "policy_id", None)
+    episode.policy_id = (policy or "")[:36] or None
+    version = meta.get("policy_version") if recovered else getattr(event, "policy_version", None)
+    episode.policy_version = (version or "")[:64] if episode.policy_id else None
+    seed = _seed(event)
+    if isinstance(event, contract.EpisodeStarted):
         if episode.status == EpisodeStatus.recording:
-            episode.started_at = _utc(body.get("started_at")) or episode.started_at
+            episode.started_at = _utc(event.started_at) or episode.started_at
             episode.seed = episode.seed if seed is None else seed
         db.flush()
         return episode_id
-    episode.file_path = body.get("file_path")
-    episode.bytes = body.get("bytes")
-    episode.sha256 = body.get("sha256")
-    episode.frame_count = int(body.get("frame_count") or 0)
-    episode.outcome = body.get("outcome")
-    episode.status = (
-        EpisodeStatus.recovered if kind == "episode_recovered" else _status_for(episode.outcome)
-    )
+    episode.file_path = event.file_path
+    episode.bytes = event.bytes
+    episode.sha256 = event.sha256
+    episode.frame_count = event.frame_count
+    episode.outcome = event.outcome
+    episode.status = EpisodeStatus.recovered if recovered else _status_for(episode.outcome)
     if seed is not None:
         episode.seed = seed
-    ended = _utc(body.get("ended_at"))
-    duration = body.get("duration_s")
-    episode.ended_at = ended or (
-        episode.started_at + dt.timedelta(seconds=float(duration)) if duration else None
-    )
-    episode.summary = _summary(storage_dir, episode.file_path, body)
+    ended = None if recovered else _utc(getattr(event, "ended_at", None))
+    # An ended episode always gets an end: one recovered from a partial that held no frame
+    # has a duration of 0 (or none), and must not look as if it were still recording; one
+    # whose start was never registered is new here, its start not set until the flush.
+    duration = dt.timedelta(seconds=float(event.duration_s or 0.0))
+    if episode.started_at is None:
+        episode.started_at = (ended or dt.datetime.now(dt.UTC)) - duration
+    episode.ended_at = ended or episode.started_at + duration
+    episode.summary = _summary(storage_dir, episode.file_path, event)
     supervision.episode_ended(db, episode_id)
     db.execute(delete(SubtaskMarker).where(SubtaskMarker.episode_id == episode_id))
-    for k, marker in enumerate(body.get("subtask_markers", [])):
-        db.add(
-            SubtaskMarker(
-                episode_id=episode_id,
-                name=marker.get("name"),
-                index=int(marker.get("index", k)),
-                t_s=float(marker["t_s"]),
-                source="tutor",
+    if isinstance(event, contract.EpisodeFinished):
+        for marker in event.subtask_markers:
+            db.add(
+                SubtaskMarker(
+                    episode_id=episode_id,
+                    name=marker.name,
+                    index=marker.index,
+                    t_s=marker.t_s,
+                    source="tutor",
+                )
             )
-        )
-    for k, marker in enumerate(body.get("subtasks_detected", [])):
-        db.add(
-            SubtaskMarker(
-                episode_id=episode_id,
-                name=marker["name"],
-                index=k,
-                t_s=float(marker["t_s"]),
-                source="sim",
+        for k, detected in enumerate(event.subtasks_detected):
+            db.add(
+                SubtaskMarker(
+                    episode_id=episode_id,
+                    name=detected.name,
+                    index=k,
+                    t_s=detected.t_s,
+                    source="sim",
+                )
             )
-        )
     db.flush()
     return episode_id
 
 
-def reset_faulted_robot(client: redis.Redis, fault: dict[str, Any]) -> bool:
+def reset_faulted_robot(client: redis.Redis, fault: contract.Fault) -> bool:
     """Send ``reset`` to the robot of a ``fault`` event if the registry shows it in state
     ``fault`` (a control request failed while it changed the robot). The reset ends any
     episode as a failure (reason "fault") and returns the robot to idle; the tutor keeps it.
@@ -187,13 +224,13 @@ def reset_faulted_robot(client: redis.Redis, fault: dict[str, Any]) -> bool:
     A failed reset is not answered with another one (that would loop); the robot stays in
     ``fault`` until its shard restarts. Returns whether a reset was sent.
     """
-    robot_id = fault.get("robot_id")
-    if not isinstance(robot_id, str) or fault.get("request") == "reset":
+    robot_id = fault.robot_id
+    if fault.request == "reset":
         return False
     raw = client.hget(bus.ROBOTS_KEY, robot_id)
     if raw is None or bus.decode_registry({robot_id: raw})[0].state != "fault":
         return False
-    log.warning("robot %s is in fault (%s); resetting it", robot_id, fault.get("reason"))
+    log.warning("robot %s is in fault (%s); resetting it", robot_id, fault.reason)
     bus.send_control(client, robot_id, "reset", reason="fault")
     return True
 
@@ -230,6 +267,11 @@ class EventConsumer:
         self.listener = listener
         self.claim_idle_ms = claim_idle_ms
         self.consumer = f"{socket.gethostname()}-{os.getpid()}"
+        # Entries dropped since the start because they did not follow the bus contract.
+        self.malformed = 0
+        # Entries the database refused MAX_REFUSED_ATTEMPTS times, moved to the dead letters.
+        self.dead_lettered = 0
+        self._refusals: dict[Any, int] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fleet-events", daemon=True)
 
@@ -264,6 +306,34 @@ class EventConsumer:
                 log.exception("applying fleet events failed; retrying")
                 self._stop.wait(1.0)
                 backlog = True
+
+    def _refused(self, entry_id: Any, fields: Any, kind: str, exc: Exception) -> bool:
+        """Count one refusal of an entry by the database; once it has been refused
+        MAX_REFUSED_ATTEMPTS times, copy it with the error to the dead-letter stream,
+        acknowledge it and return True (the caller goes on with the next entry)."""
+        tries = self._refusals.get(entry_id, 0) + 1
+        self._refusals[entry_id] = tries
+        if tries < MAX_REFUSED_ATTEMPTS:
+            log.warning("the database refused fleet event %s %s (try %d)", kind, entry_id, tries)
+            return False
+        error = str(getattr(exc, "orig", exc))[:500]
+        entry = entry_id.decode() if isinstance(entry_id, bytes) else str(entry_id)
+        dead = {**fields, "entry_id": entry, "error": error, "failed_at": str(time.time())}
+        pipe = self.client.pipeline()
+        pipe.xadd(DEAD_LETTER_STREAM, dead, maxlen=DEAD_LETTER_MAXLEN, approximate=True)
+        pipe.xack(bus.EVENTS_STREAM, bus.EVENTS_GROUP, entry_id)
+        pipe.execute()
+        self._refusals.pop(entry_id, None)
+        self.dead_lettered += 1
+        log.error(
+            "fleet event %s %s refused %d times, moved to %s: %s",
+            kind,
+            entry,
+            tries,
+            DEAD_LETTER_STREAM,
+            orjson.dumps(error).decode(),
+        )
+        return True
 
     def _claim_abandoned(self) -> None:
         """Take over and apply the entries other consumers read but never acknowledged."""
@@ -303,19 +373,31 @@ class EventConsumer:
             if not fields:  # pending entry that was trimmed from the stream
                 self.client.xack(bus.EVENTS_STREAM, bus.EVENTS_GROUP, entry_id)
                 continue
-            kind, body = bus.decode_event(fields)
+            try:
+                event = contract.parse_event(fields)
+            except contract.ContractError as exc:
+                self.malformed += 1
+                log.error("dropping malformed fleet event %s: %s", entry_id, exc)
+                self.client.xack(bus.EVENTS_STREAM, bus.EVENTS_GROUP, entry_id)
+                continue
             with self.session_factory() as db:
                 try:
-                    apply_event(db, self.storage_dir, kind, body)
+                    apply(db, self.storage_dir, event)
                     db.commit()
                 except NotFound as exc:
                     db.rollback()
-                    log.error("dropping fleet event %s %s: %s", kind, entry_id, exc.message)
+                    log.error("dropping fleet event %s %s: %s", event.kind, entry_id, exc.message)
+                except (IntegrityError, DataError) as exc:
+                    db.rollback()
+                    if not self._refused(entry_id, fields, event.kind, exc):
+                        raise
+                    continue
+            self._refusals.pop(entry_id, None)
             self.client.xack(bus.EVENTS_STREAM, bus.EVENTS_GROUP, entry_id)
-            if kind == "fault":
-                reset_faulted_robot(self.client, body)
+            if isinstance(event, contract.Fault):
+                reset_faulted_robot(self.client, event)
             if self.listener is not None:
                 try:
-                    self.listener(kind, body)
+                    self.listener(event.kind, contract.body_of(event))
                 except Exception:
                     log.exception("episode listener failed")

@@ -12,9 +12,9 @@ from backend.auth.models import Role
 from backend.dependencies import SessionDep, SettingsDep
 from backend.episodes import service
 from backend.episodes.schemas import CameraName, EpisodePublic, EpisodesPublic, EpisodeTrim
-from backend.kit.errors import Forbidden, NotFound
-from backend.kit.pagination import PageParams, page_params
-from backend.kit.schemas import DbId, IsoDatetime
+from kit.errors import Forbidden, NotFound
+from kit.pagination import PageParams, page_params
+from kit.schemas import DbId, IsoDatetime
 
 router = APIRouter(prefix="/api", tags=["episodes"])
 Page = Annotated[PageParams, Depends(page_params)]

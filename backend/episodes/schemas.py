@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from backend.kit.schemas import ReadSchema, WriteSchema
+from kit.schemas import ReadSchema, WriteSchema
 
 
 class SubtaskMarkerPublic(ReadSchema):

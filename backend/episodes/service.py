@@ -20,7 +20,7 @@ from backend.episodes.schemas import (
     SubtaskMarkerPublic,
 )
 from backend.fleet.models import Task
-from backend.kit.errors import InvalidInput, NotFound
+from kit.errors import InvalidInput, NotFound
 
 AnySelect = TypeVar("AnySelect", bound="Select[*tuple[Any, ...]]")
 # Rendered videos live in {artifacts_dir}/renders/{episode_id}/{camera}.mp4.

@@ -1,47 +1,40 @@
-"""Export rules: resolving an export job's dataset at submission, finding its tarball."""
+"""Export rules: resolving an export job's dataset (or the one to build) at submission,
+finding its tarball."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from backend.datasets.models import Dataset
+from backend.datasets import service as datasets_service
 from backend.datasets.service import get_dataset
 from backend.exports.schemas import ExportLeRobotParams
-from backend.fleet import service as fleet_service
 from backend.jobs.models import Job, JobKind, JobStatus
-from backend.kit.errors import Conflict, InvalidInput, NotFound
+from kit.errors import Conflict, InvalidInput, NotFound
 
 EXPORTS_SUBDIR = "exports"
 TARBALL = "lerobot.tar.gz"
 
 
-def resolve_dataset(db: Session, dataset_id: str | None, task: str | None) -> Dataset:
-    """The dataset ``dataset_id``, else the newest of ``task``. Raises NotFound."""
-    if dataset_id is not None:
-        return get_dataset(db, dataset_id)
-    assert task is not None
-    task_row = fleet_service.get_task_by_name(db, task)
-    dataset = db.scalar(
-        select(Dataset)
-        .where(Dataset.task_id == task_row.id)
-        .order_by(Dataset.created_at.desc(), Dataset.id)
-        .limit(1)
-    )
-    if dataset is None:
-        raise NotFound(
-            f"task {task!r} has no dataset yet; build one with a velocity_normalization job"
-        )
-    return dataset
-
-
 def prepare_export_params(db: Session, params: ExportLeRobotParams) -> dict[str, Any]:
-    """What the job row stores. Raises NotFound (no such dataset or task) or InvalidInput
-    (episodes that are not in the dataset)."""
-    dataset = resolve_dataset(db, params.dataset_id, params.task)
+    """What the job row stores: the dataset to export (``dataset_id`` and its path), or the
+    resolved ``build`` params of the one to build (`prepare_vn_params`), and ``videos``.
+
+    Raises NotFound (no such dataset or task, episode ids that are not usable episodes of
+    the task) or InvalidInput (episodes that are not in the dataset, a filter that matches
+    no episode).
+    """
+    videos = (
+        {"cameras": list(params.cameras), "width": params.width, "height": params.height}
+        if params.with_videos
+        else None
+    )
+    if params.dataset_id is None:
+        build = datasets_service.prepare_vn_params(db, params.build_params())
+        return {"dataset_id": None, "task": build["task"], "build": build, "videos": videos}
+    dataset = get_dataset(db, params.dataset_id)
     if params.episode_ids is not None:
         present = {str(e["episode_id"]) for e in dataset.manifest.get("episodes", [])}
         missing = [e for e in params.episode_ids if e not in present]
@@ -55,6 +48,7 @@ def prepare_export_params(db: Session, params: ExportLeRobotParams) -> dict[str,
         "dataset_path": dataset.path,
         "task": dataset.manifest.get("task", params.task),
         "episode_ids": params.episode_ids,
+        "videos": videos,
     }
 
 

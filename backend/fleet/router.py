@@ -19,7 +19,7 @@ from backend.fleet.schemas import (
     ShardPublic,
     TaskPublic,
 )
-from backend.kit.errors import NotFound
+from kit.errors import NotFound
 
 router = APIRouter(prefix="/api", tags=["fleet"])
 

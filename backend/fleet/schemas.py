@@ -7,7 +7,7 @@ from typing import Any
 
 from pydantic import Field, StrictBool
 
-from backend.kit.schemas import ReadSchema, WriteSchema
+from kit.schemas import ReadSchema, WriteSchema
 
 
 class RobotFault(ReadSchema):

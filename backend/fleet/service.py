@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 
 from backend.fleet.models import FAULT_REASON_CHARS, Robot, Task
 from backend.fleet.schemas import RobotFault, RobotPublic, ShardPublic
-from backend.kit.errors import InvalidInput, NotFound
+from kit.errors import InvalidInput, NotFound
 from sim_fleet import bus
 
 

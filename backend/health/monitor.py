@@ -16,7 +16,7 @@ import time
 from backend.config import Settings
 from backend.health import service
 from backend.health.schemas import ComponentHealth, HealthReport
-from backend.kit.redis import connect
+from kit.redis import connect
 
 log = logging.getLogger("dfactory.health")
 

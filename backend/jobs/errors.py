@@ -6,7 +6,7 @@ attempt raises them on itself when the job row says it should stop.
 
 from __future__ import annotations
 
-from backend.kit.errors import NotFound
+from kit.errors import NotFound
 
 
 class JobNotFound(NotFound):

@@ -12,7 +12,7 @@ from backend.jobs import service
 from backend.jobs.dependencies import CeleryDep
 from backend.jobs.models import JobKind, JobStatus
 from backend.jobs.schemas import JobPublic, JobsPublic, JobSubmit
-from backend.kit.pagination import PageParams, page_params
+from kit.pagination import PageParams, page_params
 
 router = APIRouter(prefix="/api", tags=["jobs"])
 Page = Annotated[PageParams, Depends(page_params)]

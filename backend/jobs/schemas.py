@@ -13,7 +13,7 @@ from typing import Any
 from pydantic import Field
 
 from backend.jobs.models import JobKind, JobStatus
-from backend.kit.schemas import ReadSchema, WriteSchema
+from kit.schemas import ReadSchema, WriteSchema
 
 
 class JobSubmit(WriteSchema):

@@ -20,13 +20,13 @@ from backend.exports.service import prepare_export_params
 from backend.jobs.dispatch import send_after_commit
 from backend.jobs.errors import JobNotFound
 from backend.jobs.models import Job, JobKind, JobStatus
-from backend.kit.errors import Conflict, InvalidInput
-from backend.kit.pagination import PageParams
 from backend.policies import training as policies_training
 from backend.policies.evaluation import EvaluateJobParams, prepare_evaluate_params
 from backend.policies.schemas import TrainJobParams
 from backend.rewards import service as rewards_service
 from backend.rewards.schemas import RatingRefitParams, RewardJobParams
+from kit.errors import Conflict, InvalidInput
+from kit.pagination import PageParams
 
 PARAM_SCHEMAS: dict[JobKind, type[BaseModel]] = {
     JobKind.velocity_normalization: VNJobParams,

@@ -1,10 +1,12 @@
 """The labeling queue: what is left to label per task and kind, and what a labeler does next.
 
 Labelable episodes are the finished, recovered and failed ones (not recording, discarded or
-deleted). An episode is in the backlog of a kind while its current labels of that kind (for
-comparisons: the current comparisons it takes part in) are below the task's target. A
-labeler is never given their own teleop episode, nor one they already labeled with that
-kind, nor a pair they already judged.
+deleted) with at least one recorded frame: a shard that died before its first frame leaves a
+recovered episode whose replay has nothing to show (409), so it is never offered. An
+episode is in the backlog of a kind while its current labels of that kind (for comparisons:
+the current comparisons it takes part in) are below the task's target. A labeler is never
+given their own teleop episode, nor one they already labeled with that kind, nor a pair
+they already judged.
 
 Episode kinds go oldest first (by start time), skipping episodes other labelers were just
 given (``backend.labeling.offers``) while that leaves anything below target. Comparisons
@@ -54,7 +56,7 @@ ACTIVE_PAIR_TRIES = 4
 
 def _labelable() -> ColumnElement[bool]:
     statuses = [status.value for status in LABELABLE]
-    return and_(Episode.status.in_(statuses), Episode.deleted_at.is_(None))
+    return and_(Episode.status.in_(statuses), Episode.deleted_at.is_(None), Episode.frame_count > 0)
 
 
 def _not_own(labeler_id: int) -> ColumnElement[bool]:

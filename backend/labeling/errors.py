@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from backend.kit.errors import InvalidInput, NotFound
+from kit.errors import InvalidInput, NotFound
 
 
 def invalid_field(field: str, message: str, expected: object = None) -> InvalidInput:

@@ -22,7 +22,6 @@ from sqlalchemy.orm import Session
 from backend.db import utcnow
 from backend.episodes.models import Episode
 from backend.fleet.models import Task
-from backend.kit.errors import Conflict, Forbidden
 from backend.labeling import schemas as s
 from backend.labeling.errors import invalid_field
 from backend.labeling.models import (
@@ -44,6 +43,7 @@ from backend.labeling.validation import (
     thumbs_events,
 )
 from backend.rewards import updates as rewards
+from kit.errors import Conflict, Forbidden
 
 AnyLabel = McqLabel | QualityLabel | ThumbsLabel | MarkerLabel | ComparisonLabel
 Row = TypeVar("Row", McqLabel, QualityLabel, ThumbsLabel, MarkerLabel, ComparisonLabel)

@@ -16,13 +16,13 @@ from backend.auth.dependencies import Staff as StaffOnly
 from backend.auth.models import Role
 from backend.dependencies import CommitOnReturnRoute, RedisDep, SessionDep, SettingsDep, on_commit
 from backend.episodes import service as episodes
-from backend.kit.errors import Forbidden
-from backend.kit.pagination import PageParams, page_params
-from backend.kit.schemas import DbId, IsoDatetime
 from backend.labeling import assignment, labels, offers, service, stats
 from backend.labeling import schemas as s
 from backend.labeling.models import LabelKind
 from backend.rewards.dependencies import RewardJobsOnCommit
+from kit.errors import Forbidden
+from kit.pagination import PageParams, page_params
+from kit.schemas import DbId, IsoDatetime
 
 # Many labelers write at once: each label's transaction ends as its endpoint returns. A
 # label that changes an episode's reward schedules the task's reward job after the commit.

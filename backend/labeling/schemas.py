@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationInfo, field_validator
 
-from backend.kit.schemas import DbId, ReadSchema, WriteSchema
+from kit.schemas import DbId, ReadSchema, WriteSchema
 
 EpisodeRef = Annotated[str, Field(min_length=1, max_length=36, description="an episode id")]
 QuestionKey = Annotated[

@@ -18,7 +18,6 @@ from backend.db import utcnow
 from backend.episodes.service import get_episode
 from backend.fleet.models import Task
 from backend.fleet.service import get_task_by_name
-from backend.kit.errors import Conflict, NotFound
 from backend.labeling import schemas as s
 from backend.labeling.errors import invalid_field
 from backend.labeling.models import DEFAULT_TARGETS, GoldLabel, LabelKind, LabelTarget, Rubric
@@ -28,6 +27,7 @@ from backend.labeling.validation import (
     rubric_answers,
     thumbs_events,
 )
+from kit.errors import Conflict, NotFound
 
 # --- rubrics -------------------------------------------------------------------------------
 

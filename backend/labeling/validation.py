@@ -16,11 +16,11 @@ from sqlalchemy.orm import Session
 
 from backend.episodes.models import Episode, EpisodeStatus
 from backend.fleet.models import Task
-from backend.kit.errors import NotFound
 from backend.labeling.errors import invalid_field
 from backend.labeling.models import Rubric
 from backend.labeling.schemas import MarkersAnswer, McqAnswers, ThumbsAnswer
 from backend.labeling.scoring import answer_problems, mcq_score
+from kit.errors import NotFound
 
 # A failed demonstration is still worth judging; recording, discarded and deleted are not.
 LABELABLE = (EpisodeStatus.finished, EpisodeStatus.recovered, EpisodeStatus.failed)

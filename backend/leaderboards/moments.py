@@ -23,8 +23,8 @@ import orjson
 
 from backend.episodes.models import Episode
 from backend.episodes.service import episode_file
-from backend.kit.errors import NotFound
 from backend.labeling.ground_truth import track_moments
+from kit.errors import NotFound
 from sim_fleet.episode_reader import read_episode
 
 MOMENTS_SUBDIR = "moments"

@@ -24,6 +24,7 @@ from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from backend import __version__
+from backend.episodes.ingest import DEAD_LETTER_STREAM
 from backend.metrics import service
 from sim_fleet import bus
 from sim_fleet.pilot import deployments
@@ -207,7 +208,8 @@ class FactoryCollector(Collector):
                 HEARTBEAT_KEY,
             ):
                 pipe.hgetall(key)
-            robots, shards, deployed, pilots, beats = pipe.execute()
+            pipe.xlen(DEAD_LETTER_STREAM)
+            robots, shards, deployed, pilots, beats, dead_letters = pipe.execute()
             now = time.time()
             metrics = [
                 *self._robot_metrics(robots, now),
@@ -222,6 +224,12 @@ class FactoryCollector(Collector):
         workers = _gauge("dfactory_workers_up", "Job workers whose heartbeat is fresh.")
         workers.add_metric([], alive)
         metrics.append(workers)
+        dead = _gauge(
+            "dfactory_fleet_events_dead_letters",
+            "Fleet events the database refused repeatedly, kept in fleet:events:dead.",
+        )
+        dead.add_metric([], int(dead_letters))
+        metrics.append(dead)
         return metrics
 
     def _robot_metrics(self, raw: Mapping[bytes, bytes], now: float) -> Iterator[Metric]:

@@ -23,11 +23,11 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.fleet.models import Robot, Task
-from backend.kit.errors import Conflict, InvalidInput, NotFound
 from backend.policies import schemas as s
 from backend.policies.models import Policy, PolicyStatus
 from backend.policies.service import MODEL_FILES, checkpoint_dir
 from backend.queue.models import SessionStatus, TeleopSession
+from kit.errors import Conflict, InvalidInput, NotFound
 from sim_fleet import bus
 from sim_fleet.pilot import deployments
 from sim_fleet.pilot.deployments import Deployment
@@ -146,7 +146,9 @@ def deploy(
             version=version,
             task=task,
             checkpoint_path=relpath,
-            session=f"pilot-{uuid.uuid4().hex}",
+            # 36 characters, as every session id column holds (a uuid's text): PostgreSQL
+            # refuses a longer one, and the policy's episodes would never be registered.
+            session=f"pilot-{uuid.uuid4().hex[:30]}",
             deployed_at=now,
         )
         for rid in chosen

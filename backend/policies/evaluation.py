@@ -16,10 +16,10 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.fleet.models import Task
-from backend.kit.errors import InvalidInput, NotFound
-from backend.kit.schemas import ReadSchema, WriteSchema
 from backend.policies.models import Policy, PolicyEvaluation
 from backend.policies.schemas import EvaluationSummary
+from kit.errors import InvalidInput, NotFound
+from kit.schemas import ReadSchema, WriteSchema
 from sim_fleet.seeds import EVALUATION_SEED_START, EVALUATION_SEED_STOP
 from sim_fleet.tasks.registry import TASKS
 

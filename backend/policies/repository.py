@@ -13,8 +13,8 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from backend.kit.errors import NotFound
 from backend.policies.models import Policy, PolicyEvaluation
+from kit.errors import NotFound
 
 # The fields an evaluation result carries, as ``record_evaluation`` reads them.
 EVALUATION_FIELDS = (

@@ -17,11 +17,11 @@ from starlette.concurrency import run_in_threadpool
 
 from backend.auth.dependencies import AdminOnly, SupervisorOnly
 from backend.dependencies import CommitOnReturnRoute, RedisDep, SessionDep, SettingsDep
-from backend.kit.errors import ContentTooLarge
-from backend.kit.pagination import PageParams, page_params
 from backend.policies import deploy, service
 from backend.policies import schemas as s
 from backend.policies.models import PolicyStatus
+from kit.errors import ContentTooLarge
+from kit.pagination import PageParams, page_params
 
 router = APIRouter(prefix="/api", tags=["policies"], route_class=CommitOnReturnRoute)
 Page = Annotated[PageParams, Depends(page_params)]

@@ -7,8 +7,8 @@ from typing import Annotated, Any
 
 from pydantic import ConfigDict, Field, model_validator
 
-from backend.kit.schemas import ReadSchema, WriteSchema
 from backend.policies.models import PolicyStatus
+from kit.schemas import ReadSchema, WriteSchema
 
 
 class TrainJobParams(WriteSchema):

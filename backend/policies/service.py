@@ -21,12 +21,12 @@ from backend.datasets.models import Dataset
 from backend.db import utcnow
 from backend.fleet import service as fleet_service
 from backend.fleet.models import Task
-from backend.kit.errors import Conflict, InvalidInput, NotFound
-from backend.kit.pagination import PageParams
 from backend.policies import repository
 from backend.policies import schemas as s
 from backend.policies.models import Policy, PolicyEvaluation, PolicyStatus
 from backend.rewards.models import RewardArtifact
+from kit.errors import Conflict, InvalidInput, NotFound
+from kit.pagination import PageParams
 from workers.datasets.publish import make_durable, publish_dir, staging_dir
 
 POLICIES_SUBDIR = "policies"

@@ -14,8 +14,8 @@ from sqlalchemy.orm import Session
 
 from backend.datasets import service as datasets_service
 from backend.fleet.models import Task
-from backend.kit.errors import InvalidInput
 from backend.policies.schemas import TrainJobParams
+from kit.errors import InvalidInput
 from workers.train.configuration import ConfigError, PolicyConfig, TrainConfig
 
 POLICY_FIELDS = tuple(f.name for f in dataclasses.fields(PolicyConfig))

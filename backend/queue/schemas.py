@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from backend.kit.schemas import ReadSchema, WriteSchema
+from kit.schemas import ReadSchema, WriteSchema
 
 
 class QueueJoin(WriteSchema):

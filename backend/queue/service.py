@@ -21,9 +21,9 @@ from backend.db import utcnow
 from backend.episodes.models import Episode
 from backend.fleet.models import Robot, Task
 from backend.fleet.service import ensure_robot
-from backend.kit.errors import InvalidInput
 from backend.queue.models import QueueEntry, QueueStatus, SessionStatus, TeleopSession
 from backend.queue.schemas import QueueStatusPublic, SessionInfo
+from kit.errors import InvalidInput
 from sim_fleet.bus import RegistryEntry
 
 OPEN_STATUSES = (QueueStatus.waiting, QueueStatus.assigned)

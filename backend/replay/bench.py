@@ -62,8 +62,8 @@ class ApiStack:
     def start(self) -> None:
         from backend import migrate
         from backend.db import make_engine, make_session_factory, session_scope
-        from backend.kit.redis import free_port, start_redis_server
         from backend.seed import seed_tasks
+        from kit.redis import free_port, start_redis_server
 
         redis_port, api_port = free_port(), free_port()
         self.processes["redis"] = start_redis_server(redis_port, self.root / "redis")
@@ -82,7 +82,7 @@ class ApiStack:
         }
         log = open(self.root / "api.log", "wb")  # noqa: SIM115 - the child owns it
         self.processes["api"] = subprocess.Popen(
-            [sys.executable, "-m", "backend.cli", "api", "--port", str(api_port)],
+            [sys.executable, "-m", "cli", "api", "--port", str(api_port)],
             env=env,
             stdout=log,
             stderr=log,

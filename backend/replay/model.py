@@ -27,11 +27,11 @@ from backend.replay.schemas import (
     ReplayModel,
     Vec3,
 )
-from backend.viewer.scene import GHOST_GEOMS, GHOST_MARGIN_M
-from backend.viewer.view import CAMERA_PRESETS, MAX_ORBIT_M, MIN_ORBIT_M
 from sim_fleet.frames import ARMS
 from sim_fleet.robot import model as sonny
 from sim_fleet.robot.workcell import OBJECT_NAMES
+from viewer.camera import CAMERA_PRESETS, MAX_ORBIT_M, MIN_ORBIT_M
+from viewer.scene import GHOST_GEOMS, GHOST_MARGIN_M
 
 _GEOM_TYPES = {
     mujoco.mjtGeom.mjGEOM_BOX: "box",

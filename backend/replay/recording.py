@@ -49,6 +49,7 @@ class ScriptedEpisode:
         detected: (name, t_s) subtasks the simulator detected, in order.
         tutor_markers: (name, t_s) the scripted tutor's marker presses, in order.
         outcome: "success" when the task was done in time, else "failure".
+        seed: the task's layout seed.
     """
 
     file: RecordedFile
@@ -59,6 +60,7 @@ class ScriptedEpisode:
     detected: list[tuple[str, float]]
     tutor_markers: list[tuple[str, float]]
     outcome: str
+    seed: int = 0
 
 
 def record_scripted_episode(
@@ -181,6 +183,7 @@ def record_scripted_episode(
         list(progress.completed),
         tutor_markers,
         outcome,
+        seed,
     )
 
 
@@ -191,6 +194,7 @@ def register_episode(db: Session, storage_dir: Path, episode: ScriptedEpisode) -
         "episode_id": episode.file.episode_id,
         "robot_id": "s00-r000",
         "task": episode.task,
+        "seed": episode.seed,
         "tutor_id": episode.tutor_id,
         "mode": "teleop",
         "started_at": episode.started_at.timestamp(),

@@ -10,7 +10,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from backend.kit.schemas import ReadSchema
+from kit.schemas import ReadSchema
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

@@ -36,10 +36,10 @@ import orjson
 
 from backend.auth.models import Role
 from backend.episodes.models import Episode, EpisodeStatus
-from backend.kit.errors import Conflict, InvalidInput, NotFound
 from backend.replay.cameras import has_camera_channels, read_camera_frames
 from backend.replay.payload import CameraTrack, replay_payload
 from backend.replay.wire import encode_payload
+from kit.errors import Conflict, InvalidInput, NotFound
 from sim_fleet.episode_reader import read_episode
 
 REPLAY_SUBDIR = "replay"

@@ -18,11 +18,11 @@ from backend.auth.models import Role
 from backend.dependencies import CommitOnReturnRoute, SessionDep, SettingsDep
 from backend.episodes import service as episodes
 from backend.fleet import service as fleet_service
-from backend.kit.errors import NotFound
-from backend.kit.pagination import PageParams, page_params
 from backend.rewards import schemas as s
 from backend.rewards import service
 from backend.rewards.dependencies import RewardJobsOnCommit
+from kit.errors import NotFound
+from kit.pagination import PageParams, page_params
 
 router = APIRouter(prefix="/api", tags=["rewards"], route_class=CommitOnReturnRoute)
 Page = Annotated[PageParams, Depends(page_params)]

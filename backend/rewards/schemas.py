@@ -7,8 +7,8 @@ from typing import Any, Literal
 
 from pydantic import Field, StrictBool, model_validator
 
-from backend.kit.schemas import ReadSchema, WriteSchema
 from backend.rewards.shaping import DEFAULT_WIDTH_S
+from kit.schemas import ReadSchema, WriteSchema
 
 MAX_WEIGHT = 1000.0
 ARTIFACT_FILES = (

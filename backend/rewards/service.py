@@ -15,13 +15,13 @@ from backend.datasets import service as datasets_service
 from backend.episodes.models import Episode
 from backend.fleet import service as fleet_service
 from backend.fleet.models import Task
-from backend.kit.errors import Conflict, NotFound
-from backend.kit.pagination import PageParams
 from backend.rewards import repository, updates
 from backend.rewards import schemas as s
 from backend.rewards.fusion import DEFAULT_WEIGHTS
 from backend.rewards.models import EpisodeRating, EpisodeReward, RewardArtifact, RewardWeights
 from backend.rewards.ratings import rescale
+from kit.errors import Conflict, NotFound
+from kit.pagination import PageParams
 
 # The ladder's interval: ±1.96 standard errors (95 % under a normal posterior).
 INTERVAL_Z = 1.96

@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import Field
 
-from backend.kit.schemas import DbId, ReadSchema, WriteSchema
+from kit.schemas import DbId, ReadSchema, WriteSchema
 
 
 class AlertPublic(ReadSchema):

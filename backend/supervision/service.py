@@ -28,13 +28,13 @@ from backend.auth.models import Role, User
 from backend.db import utcnow
 from backend.dependencies import on_commit
 from backend.fleet.service import ensure_robot, get_task_by_name
-from backend.kit.errors import Conflict, Forbidden, NotFound
 from backend.queue import service as queue_service
 from backend.queue import signals
 from backend.queue.models import SessionStatus, TeleopSession
 from backend.supervision import schemas as s
 from backend.supervision.models import Alarm, Intervention
-from sim_fleet import bus
+from kit.errors import Conflict, Forbidden, NotFound
+from sim_fleet import bus, contract
 from sim_fleet.pilot import deployments
 
 # Fleet events this domain applies (`backend.episodes.ingest`).
@@ -51,39 +51,36 @@ def _shard_of(robot_id: str) -> int:
     return int(robot_id[1:3]) if robot_id[1:3].isdigit() else 0
 
 
-def apply_event(db: Session, kind: str, body: dict[str, Any]) -> None:
+def apply_event(db: Session, event: contract.NeedsHelp | contract.Intervention) -> None:
     """Apply a ``needs_help`` (a new alarm, once per episode and reason) or an
     ``intervention`` event (its episode time on the intervention row of its session)."""
-    if kind == "needs_help":
-        episode_id, reason = str(body["episode_id"]), str(body.get("reason") or "unknown")[:32]
+    if isinstance(event, contract.NeedsHelp):
+        episode_id, reason = event.episode_id, (event.reason or "unknown")[:32]
         if db.scalar(
             select(Alarm.id).where(Alarm.episode_id == episode_id, Alarm.reason == reason)
         ):
             return  # a re-delivered event
-        robot_id = str(body["robot_id"])
-        ensure_robot(db, robot_id, _shard_of(robot_id))
-        detail = body.get("detail")
+        ensure_robot(db, event.robot_id, _shard_of(event.robot_id))
+        detail = event.detail
         db.add(
             Alarm(
-                robot_id=robot_id,
+                robot_id=event.robot_id,
                 episode_id=episode_id,
                 reason=reason,
                 detail=detail if isinstance(detail, dict) else {"text": str(detail or "")},
-                urgency=float(body.get("urgency") or 0.0),
-                t_s=float(body.get("t_s") or 0.0),
-                raised_at=_utc(body.get("at")),
+                urgency=event.urgency,
+                t_s=event.t_s,
+                raised_at=_utc(event.at),
             )
         )
-    elif kind == "intervention":
-        row = db.scalar(
-            select(Intervention).where(Intervention.session_id == str(body.get("session")))
-        )
+    else:
+        row = db.scalar(select(Intervention).where(Intervention.session_id == event.session))
         if row is None:
             return
-        if body.get("phase") == "start":
-            row.start_t_s = float(body.get("t_s") or 0.0)
+        if event.phase == "start":
+            row.start_t_s = event.t_s
         else:
-            row.end_t_s = float(body.get("t_s") or 0.0)
+            row.end_t_s = event.t_s
     db.flush()
 
 

@@ -24,13 +24,13 @@ from backend.auth.models import Role
 from backend.auth.revocation import Credential
 from backend.fleet.models import Task
 from backend.fleet.service import robots_online
-from backend.kit.errors import DFactoryError
 from backend.queue import service as queue_service
 from backend.queue import signals
 from backend.queue.matcher import release
 from backend.teleop.hub import Client
 from backend.teleop.lifetime import SocketLifetime
 from backend.teleop.schemas import ClientMessage, CommandMessage, client_message
+from kit.errors import DFactoryError
 from sim_fleet import bus
 
 log = logging.getLogger("dfactory.teleop")

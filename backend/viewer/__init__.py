@@ -1,1 +1,4 @@
-"""The live 3D view of robots: the viewer process (viser), its tickets and the API relay."""
+"""The API's side of the 3D view: who may open it, the viewer's page and its WebSocket relay.
+
+The viewer process itself is the top-level `viewer` package.
+"""

@@ -6,6 +6,10 @@ checked end to end. Each direction awaits its send, so a slow browser slows its 
 socket and viser coalesces that view's pending updates (latest wins) instead of queueing.
 The relay also ends when its ``Ending`` says so (the user's credential ended, or the robot a
 driving view drove was released), with that close code and reason.
+
+viser speaks msgpack in binary frames only: a text frame from the browser is never forwarded,
+the view closes with 1003. A binary frame the viewer cannot decode closes it there with 1007,
+passed on here (docs/protocol.md).
 """
 
 from __future__ import annotations
@@ -25,6 +29,9 @@ log = logging.getLogger("dfactory.viewer")
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024
 UNAVAILABLE = 1013  # "try again later": viser's client reconnects on its own
 REFUSED = 4403  # the viewer refused the ticket
+UNSUPPORTED_DATA = 1003  # a text frame, which viser never reads
+# Close codes of the viewer's passed on to the browser as they are; any other ends as 1000.
+PASSED_ON = frozenset({UNSUPPORTED_DATA, 1007})
 
 
 class Ending(Protocol):
@@ -67,7 +74,7 @@ async def relay(browser: WebSocket, upstream_url: str, ending: Ending | None = N
         return
     await browser.accept(subprotocol=upstream.subprotocol)
     down = asyncio.create_task(_downstream(upstream, browser))
-    up = asyncio.create_task(_upstream(browser, upstream))
+    up: asyncio.Task[tuple[int, str] | None] = asyncio.create_task(_upstream(browser, upstream))
     ended = ending.ended if ending is not None else asyncio.Event()
     stop = asyncio.create_task(ended.wait())
     try:
@@ -78,12 +85,17 @@ async def relay(browser: WebSocket, upstream_url: str, ending: Ending | None = N
         await asyncio.gather(down, up, stop, return_exceptions=True)
         code = upstream.close_code
         reason = upstream.close_reason or ""
+        refused = None if up.cancelled() or up.exception() is not None else up.result()
+        if refused is not None:
+            code, reason = refused
         if ending is not None and ended.is_set():
             code, reason = ending.close_code, ending.close_reason
         await upstream.close()
+        if code is None or not (code >= 4000 or code in PASSED_ON):
+            code = 1000
         if browser.client_state is WebSocketState.CONNECTED:
             with contextlib.suppress(RuntimeError, WebSocketDisconnect):
-                await browser.close(code=code if code and code >= 4000 else 1000, reason=reason)
+                await browser.close(code=code, reason=reason)
 
 
 async def _downstream(upstream: ClientConnection, browser: WebSocket) -> None:
@@ -95,11 +107,15 @@ async def _downstream(upstream: ClientConnection, browser: WebSocket) -> None:
                 await browser.send_text(message)
 
 
-async def _upstream(browser: WebSocket, upstream: ClientConnection) -> None:
+async def _upstream(browser: WebSocket, upstream: ClientConnection) -> tuple[int, str] | None:
+    """Forward the browser's binary frames; returns the close a text frame calls for."""
     with contextlib.suppress(websockets.ConnectionClosed, WebSocketDisconnect):
         while True:
             message = await browser.receive()
             if message["type"] == "websocket.disconnect":
-                return
+                return None
             data = message.get("bytes")
-            await upstream.send(data if data is not None else message.get("text", ""))
+            if data is None:
+                return UNSUPPORTED_DATA, "text frames are not supported; viser sends binary"
+            await upstream.send(data)
+    return None

@@ -24,12 +24,13 @@ from backend.auth.dependencies import Principal, RoleGuard, resolve_principal
 from backend.auth.models import Role
 from backend.auth.revocation import Credential
 from backend.dependencies import RedisDep, SessionDep
-from backend.kit.errors import DFactoryError, Forbidden, Unavailable
-from backend.kit.security_headers import content_security_policy
 from backend.teleop.lifetime import SocketLifetime
-from backend.viewer import service, tickets
+from backend.viewer import service
 from backend.viewer.proxy import relay
 from backend.viewer.schemas import ViewerAccess
+from kit.errors import DFactoryError, Forbidden, Unavailable
+from kit.security_headers import content_security_policy
+from viewer import tickets
 
 router = APIRouter(prefix="/api", tags=["viewer"])
 client_router = APIRouter(tags=["viewer"])

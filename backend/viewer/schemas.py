@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from backend.kit.schemas import ReadSchema
-from backend.viewer.tickets import Mode
+from kit.schemas import ReadSchema
+from viewer.tickets import Mode
 
 
 class ViewerAccess(ReadSchema):

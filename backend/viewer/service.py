@@ -14,11 +14,11 @@ import redis
 from sqlalchemy.orm import Session
 
 from backend.auth.models import Role, User
-from backend.kit.errors import Forbidden, NotFound
 from backend.queue import service as queue_service
-from backend.viewer import registry
-from backend.viewer.tickets import Mode
+from kit.errors import Forbidden, NotFound
 from sim_fleet import bus
+from viewer import registry
+from viewer.tickets import Mode
 
 WATCH_ROLES = frozenset({Role.supervisor.value, Role.admin.value})
 DRIVE_ROLES = frozenset({Role.tutor.value, Role.admin.value})

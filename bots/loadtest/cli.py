@@ -1,4 +1,4 @@
-"""The ``dfactory loadtest`` command (registered in `backend.cli`)."""
+"""The ``dfactory loadtest`` command (registered in `cli.main`)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,13 @@ import typer
 __all__ = ["loadtest_command"]
 
 SHOWN = (
+    "database",
+    "api_replicas",
+    "shards",
     "ledger_match",
     "episodes_recorded",
     "episodes_lost",
+    "episodes_in_flight",
     "labels_sent",
     "labels_lost",
     "interventions_made",
@@ -54,6 +58,10 @@ def loadtest_command(
         float, typer.Option(help="labelers watch this many times faster than a person")
     ] = 1.0,
     seed: Annotated[int, typer.Option(help="seed of the bots")] = 0,
+    grace: Annotated[
+        float,
+        typer.Option(help="seconds the platform may take to register the last episodes", min=0.0),
+    ] = 30.0,
     chaos: Annotated[
         bool,
         typer.Option(
@@ -62,12 +70,25 @@ def loadtest_command(
             " times during the window, restart them and report each recovery",
         ),
     ] = False,
+    postgres: Annotated[
+        bool,
+        typer.Option(
+            "--postgres",
+            help="run the private stack on a throwaway PostgreSQL cluster (default: SQLite)",
+        ),
+    ] = False,
+    api_replicas: Annotated[
+        int,
+        typer.Option(help="API processes of the private stack, the bots spread over them", min=1),
+    ] = 1,
+    shards: Annotated[int, typer.Option(help="fleet shards of the private stack", min=1)] = 1,
     json_output: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
 ) -> None:
     """Run tutors, labelers, supervisors, REST clients and jobs at once; compare what each
     bot did with what the platform stored, and write an HTML report."""
     from bots.loadtest.report import build_series, write_report
     from bots.loadtest.runner import LoadTestConfig, run_loadtest
+    from bots.postgres import PostgresMissingError
 
     try:
         config = LoadTestConfig(
@@ -80,14 +101,22 @@ def loadtest_command(
             seed=seed,
             job_interval_s=job_interval,
             labeler_speedup=labeler_speedup,
+            grace_s=grace,
             chaos=chaos,
+            postgres=postgres,
+            api_replicas=api_replicas,
+            shards=shards,
         )
     except ValueError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     # SIGTERM (a timeout, a CI cancel) unwinds like Ctrl-C, so the private stack is stopped.
     signal.signal(signal.SIGTERM, _exit_on_term)
-    run = run_loadtest(config)
+    try:
+        run = run_loadtest(config)
+    except PostgresMissingError as exc:
+        typer.echo(f"error: --postgres: {exc}", err=True)
+        raise typer.Exit(2) from None
     series = build_series(run.ledger, run.times, run.cpu_series, config.seconds)
     report = write_report(out, run.result, series)
     if json_output:

@@ -2,7 +2,8 @@
 
 The pollers read the list endpoints an operator's pages poll (episodes, robots, jobs,
 alerts) and download episode files, as a dashboard and a dataset tool do; the submitter
-posts a velocity-normalization job and a rewards job each round; the sampler reads the
+posts a velocity-normalization job and a rewards job each round (with several API
+replicas, each post to the next replica in turn); the sampler reads the
 CPU time of the stack's processes every few seconds. Each writes into the run's `Ledger`
 or its own samples, stamped in [s] since the run started.
 """
@@ -12,8 +13,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import datetime as dt
+import itertools
 import threading
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import httpx
@@ -101,7 +104,8 @@ class RestPoller:
 
 class JobSubmitter:
     """Submits a round of jobs (velocity normalization of the run's episodes, rewards of
-    the task) every `interval_s` [s], the first after `first_s` [s].
+    the task) every `interval_s` [s], the first after `first_s` [s]; `http` is one API's
+    client or the replicas', posted to in turn.
 
     A round the platform refuses with a 4xx of `REFUSALS` (no finished episode yet) is
     counted in ``refused``, not as an error.
@@ -109,7 +113,7 @@ class JobSubmitter:
 
     def __init__(
         self,
-        http: httpx.AsyncClient,
+        http: httpx.AsyncClient | Sequence[httpx.AsyncClient],
         ledger: Ledger,
         started_at: float,
         *,
@@ -118,7 +122,7 @@ class JobSubmitter:
         interval_s: float,
         first_s: float,
     ) -> None:
-        self.http = http
+        self._replicas = itertools.cycle([http] if isinstance(http, httpx.AsyncClient) else http)
         self.ledger = ledger
         self.started_at = started_at
         self.task = task
@@ -144,7 +148,8 @@ class JobSubmitter:
         t_s = sent - self.started_at
         name = f"POST /api/jobs ({kind})"
         try:
-            res = await self.http.post("/api/jobs", json={"kind": kind, "params": params})
+            http = next(self._replicas)
+            res = await http.post("/api/jobs", json={"kind": kind, "params": params})
         except httpx.HTTPError as exc:
             self.ledger.requests.append(Request(t_s, name, (time.monotonic() - sent) * 1e3, False))
             self.ledger.errors.append((t_s, name, f"{type(exc).__name__}: {exc}"))

@@ -5,8 +5,12 @@ Pure: no I/O. The runner fills a `Ledger` while the bots work (ids the server ha
 over (read from the API and the database after a grace period); `compare` turns both into
 the flat result ``dfactory loadtest`` prints.
 
-An episode is lost when a tutor bot finished it (the server sent its id) but the registry
-has no ended row with a file for it; a label is lost when a labeler got a 2xx for it but
+An episode is lost when the server acknowledged it to its tutor bot (its ``episode``
+``finished`` message, sent once the registry row is committed) but the registry has no
+ended row with a file for it, or when a tutor drove it without that acknowledgement (the
+``finish`` lost with a killed API, the shard killed under it) and the registry never ended
+it: such an episode may end in any state, ``recovered`` from its partial file included,
+but never stay missing or recording; a label is lost when a labeler got a 2xx for it but
 its table holds fewer of that kind by that labeler; an intervention is lost when a
 supervisor bot's hand-back was acknowledged but no intervention row of that episode and
 action exists. A job is lost when its id is not listed, and duplicated when it was run
@@ -55,7 +59,10 @@ class Ledger:
     """What the bots and clients of one run did, as they saw it.
 
     Attributes:
-        episodes_recorded: ids of the episodes tutor bots finished (from the server).
+        episodes_recorded: ids of the episodes the server acknowledged to tutor bots as
+            ended and registered.
+        episodes_in_flight: ids of episodes tutor bots drove that the server never
+            acknowledged as ended (the ``finish`` or its answer lost in a fault).
         labels_sent: labels acknowledged with a 2xx, per (labeler username, kind).
         interventions_made: (episode id, hand-back action) per acknowledged hand-back.
         jobs_submitted: ids of the jobs accepted with a 201, in submission order.
@@ -65,6 +72,7 @@ class Ledger:
     """
 
     episodes_recorded: list[str] = field(default_factory=list)
+    episodes_in_flight: list[str] = field(default_factory=list)
     labels_sent: Counter[tuple[str, str]] = field(default_factory=Counter)
     interventions_made: list[tuple[str, str]] = field(default_factory=list)
     jobs_submitted: list[str] = field(default_factory=list)
@@ -88,6 +96,8 @@ class PlatformRecord:
 
     Attributes:
         episodes_stored: ids of the recorded episodes the registry shows ended with a file.
+        episodes_ended: ids of the episodes in flight the registry shows ended, in any
+            state (``recovered`` included).
         labels_stored: label rows per (labeler username, kind) made during the run.
         interventions_stored: (episode id, action) of the bot supervisors' ended
             interventions made during the run.
@@ -98,6 +108,7 @@ class PlatformRecord:
     """
 
     episodes_stored: set[str] = field(default_factory=set)
+    episodes_ended: set[str] = field(default_factory=set)
     labels_stored: Counter[tuple[str, str]] = field(default_factory=Counter)
     interventions_stored: list[tuple[str, str]] = field(default_factory=list)
     jobs: dict[str, JobRecord] = field(default_factory=dict)
@@ -134,7 +145,9 @@ def compare(ledger: Ledger, platform: PlatformRecord) -> dict[str, Any]:
     (``*_unacknowledged``: a response lost on the way back) do not break it.
     """
     recorded = set(ledger.episodes_recorded)
-    episodes_lost = len(recorded - platform.episodes_stored)
+    in_flight = set(ledger.episodes_in_flight) - recorded
+    in_flight_missing = len(in_flight - platform.episodes_ended)
+    episodes_lost = len(recorded - platform.episodes_stored) + in_flight_missing
     labels_lost, labels_unacknowledged = _multiset_gap(
         ledger.labels_sent.elements(), platform.labels_stored.elements()
     )
@@ -159,6 +172,8 @@ def compare(ledger: Ledger, platform: PlatformRecord) -> dict[str, Any]:
         "episodes_recorded": len(recorded),
         "episodes_stored": len(recorded & platform.episodes_stored),
         "episodes_lost": episodes_lost,
+        "episodes_in_flight": len(in_flight),
+        "episodes_in_flight_missing": in_flight_missing,
         "labels_sent": sum(ledger.labels_sent.values()),
         "labels_stored": sum(platform.labels_stored.values()),
         "labels_lost": labels_lost,

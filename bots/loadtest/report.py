@@ -26,12 +26,16 @@ import numpy as np
 from bots.loadtest.ledger import Ledger, percentile, rate_per_minute
 from bots.loadtest.stored import PlatformTimes
 
-__all__ = ["bin_width_s", "build_series", "write_report"]
+__all__ = ["bin_width_s", "build_series", "stack_line", "write_report"]
 
 _DPI = 90
 # The headline numbers shown first in the table, in this order.
 HEADLINE = (
     "ledger_match",
+    "database",
+    "database_version",
+    "api_replicas",
+    "shards",
     "episodes_recorded",
     "episodes_stored",
     "episodes_lost",
@@ -160,6 +164,24 @@ def _table(result: dict[str, Any]) -> str:
     return f"<table>{rows}</table>"
 
 
+def stack_line(result: dict[str, Any]) -> str:
+    """What ran, in words: "PostgreSQL (…), 2 API replicas, 2 fleet shards"; the fields a
+    run against a given URL lacks are left out."""
+    parts = []
+    database = result.get("database")
+    if database is not None:
+        name = {"postgresql": "PostgreSQL", "sqlite": "SQLite"}.get(database, database)
+        version = result.get("database_version")
+        parts.append(f"{name} ({version})" if version else name)
+    replicas = result.get("api_replicas")
+    if replicas is not None:
+        parts.append(f"{replicas} API replica{'s' if replicas != 1 else ''}")
+    shards = result.get("shards")
+    if shards is not None:
+        parts.append(f"{shards} fleet shard{'s' if shards != 1 else ''}")
+    return ", ".join(parts)
+
+
 def write_report(out_dir: Path, result: dict[str, Any], series: dict[str, Any]) -> Path:
     """Write ``loadtest.json`` (result and series) and ``loadtest.html`` into out_dir
     (made if missing); returns the HTML file's path."""
@@ -175,6 +197,7 @@ def write_report(out_dir: Path, result: dict[str, Any], series: dict[str, Any]) 
         for title, png in _plots(series)
     )
     config = html.escape(json.dumps(result.get("config", {})))
+    stack = html.escape(f"{result.get('stack', '')}: {stack_line(result)}".strip(": "))
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>dfactory load test</title>
 <style>
@@ -185,6 +208,7 @@ figure {{ display: inline-block; margin: 0 1em 1em 0; }}
 .ok {{ color: #176f2c; }} .bad {{ color: #b00020; }}
 </style></head><body>
 <h1>dfactory load test: <span class="{verdict_class}">{verdict}</span></h1>
+<p class="stack">{stack}</p>
 <p><code>{config}</code></p>
 {figures}
 <h2>Result</h2>

@@ -8,6 +8,14 @@ makes no progress, so needs-help alerts fire) and the scripted expert on the res
 tutors get the other robots. It then raises the label targets of the task so that the
 labelers have work.
 
+Scaled out (``postgres``, ``api_replicas``, ``shards``), the private stack runs on a
+throwaway PostgreSQL cluster, with that many API processes on ports of their own and that
+many fleet shards. Every client is spread over the replicas round robin: tutor, labeler and
+supervisor k talk to replica k mod the replicas (a tutor's teleop WebSocket stays on its
+replica), as do the REST clients, and the job submissions take the replicas in turn. The
+ledger and its comparison are the same; the result names the database, the replicas and
+the shards.
+
 For the measured window, all at once: bot tutors record demonstrations, bot labelers
 label what is recorded, bot supervisors answer alerts, REST clients poll the list
 endpoints and download episode files, and a job round (velocity normalization, rewards)
@@ -28,6 +36,7 @@ episodes the restarted shards recovered (``episodes_recovered``).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import datetime as dt
 import os
 import secrets
@@ -58,6 +67,7 @@ from bots.supervisor import (
     SUPERVISOR_TOKEN_NAME,
     run_supervisors,
 )
+from sim_fleet.capacity import split_robots
 
 __all__ = ["LoadTestConfig", "LoadTestRun", "run_loadtest"]
 
@@ -90,6 +100,9 @@ class LoadTestConfig:
         job_timeout_s: how long the submitted jobs may take to end after the window [s].
         chaos: run the fault drills (module docstring); needs a private stack.
         drills: which drills (`chaos.DRILLS`), each once.
+        postgres: the private stack on a throwaway PostgreSQL cluster, not SQLite.
+        api_replicas: API processes of the private stack.
+        shards: fleet shards of the private stack (at most one per robot).
     """
 
     tutors: int = 100
@@ -108,6 +121,9 @@ class LoadTestConfig:
     job_timeout_s: float = 180.0
     chaos: bool = False
     drills: tuple[str, ...] = DRILLS
+    postgres: bool = False
+    api_replicas: int = 1
+    shards: int = 1
 
     def __post_init__(self) -> None:
         for name in ("tutors", "labelers", "supervisors", "pollers"):
@@ -119,6 +135,16 @@ class LoadTestConfig:
             raise ValueError("job_interval_s and poll_period_s must be positive")
         if self.robots is not None and self.robots < self.tutors:
             raise ValueError(f"robots ({self.robots}) must be at least tutors ({self.tutors})")
+        if self.api_replicas < 1 or self.shards < 1:
+            raise ValueError(
+                f"api_replicas and shards must be 1 or more, got {self.api_replicas} and "
+                f"{self.shards}"
+            )
+        if self.url is not None and (self.postgres or self.api_replicas > 1 or self.shards > 1):
+            raise ValueError(
+                "--postgres, --api-replicas and --shards shape the private stack: "
+                "leave them out with --url"
+            )
         if self.chaos and self.url is not None:
             raise ValueError("--chaos kills the stack's processes: it needs a private stack")
         if (
@@ -189,7 +215,7 @@ def _admin_token(database_url: str) -> str:
 def _deploy_baselines(stack: PrivateStack, http: httpx.Client, count: int) -> list[str]:
     """The random baseline on half the `count` robots (at least one), the expert on the rest;
     returns once the runner drives them all."""
-    from backend.supervision.bench import driven_robots, register_baseline, wait_until
+    from bots.takeover_bench import driven_robots, register_baseline, wait_until
 
     storage = stack.root / "storage"
     stalled = max(1, count // 2)
@@ -207,7 +233,7 @@ def _deploy_baselines(stack: PrivateStack, http: httpx.Client, count: int) -> li
 
 async def _run_window(
     config: LoadTestConfig,
-    url: str,
+    urls: Sequence[str],
     admin_token: str,
     tutors: Sequence[Credentials],
     labelers: Sequence[Credentials],
@@ -216,13 +242,26 @@ async def _run_window(
     started_at: float,
     since: dt.datetime,
 ) -> dict[str, Any]:
-    """Everything at once for the window, then the last job round; the bots' counters."""
+    """Everything at once for the window, then the last job round; the bots' counters.
+
+    `urls` are the API replicas; every kind of client is spread over them (module
+    docstring)."""
     deadline = started_at + config.seconds
     headers = {"Authorization": f"Bearer {admin_token}"}
-    async with httpx.AsyncClient(base_url=url, headers=headers, timeout=30.0) as http:
+    async with contextlib.AsyncExitStack() as clients:
+        http = [
+            await clients.enter_async_context(
+                httpx.AsyncClient(base_url=url, headers=headers, timeout=30.0)
+            )
+            for url in urls
+        ]
         pollers = [
             RestPoller(
-                http, ledger, started_at, period_s=config.poll_period_s, seed=config.seed + k
+                http[k % len(http)],
+                ledger,
+                started_at,
+                period_s=config.poll_period_s,
+                seed=config.seed + k,
             )
             for k in range(config.pollers)
         ]
@@ -238,7 +277,7 @@ async def _run_window(
         # The tutors run in worker processes of their own (or a thread), the rest here.
         tutor_work = asyncio.to_thread(
             tutor_runner.run_bot_processes,
-            url,
+            list(urls),
             list(tutors),
             config.task,
             default_bot_processes(len(tutors)),
@@ -247,14 +286,14 @@ async def _run_window(
             seed=config.seed,
         )
         labeler_work = run_labelers(
-            url,
+            list(urls),
             labelers,
             kinds=KINDS,
             duration_s=config.seconds,
             seed=config.seed,
             speedup=config.labeler_speedup,
         )
-        supervisor_work = run_supervisors(url, supervisors, duration_s=config.seconds)
+        supervisor_work = run_supervisors(list(urls), supervisors, duration_s=config.seconds)
         background = asyncio.gather(
             submitter.run(deadline), *(poller.run(deadline) for poller in pollers)
         )
@@ -264,7 +303,9 @@ async def _run_window(
         await background
         await submitter.submit_round()
     for report in tutor_reports:
-        ledger.episodes_recorded += [episode_id for episode_id, _ in report.finished]
+        # What the server confirmed, not what the bot sent: a ``finish`` may die with the API.
+        ledger.episodes_recorded += sorted(report.acknowledged)
+        ledger.episodes_in_flight += [e for e in report.driven if e not in report.acknowledged]
         ledger.teleop_latency_ms += report.latencies_ms
         ledger.errors += [(None, report.username, e) for e in report.errors]
     for labeler in labeler_reports:
@@ -288,7 +329,7 @@ def _measure(
     config: LoadTestConfig,
     database_url: str,
     secret_key: str,
-    url: str,
+    urls: Sequence[str],
     pids: dict[str, int],
     redis_url: str | None,
     chaos_stack: PrivateStack | None = None,
@@ -326,7 +367,7 @@ def _measure(
                 counters = asyncio.run(
                     _run_window(
                         config,
-                        url,
+                        urls,
                         admin_token,
                         tutors,
                         labelers,
@@ -345,13 +386,14 @@ def _measure(
             monkey.stop()
             chaos_stack.wait_until_ready()  # type: ignore[union-attr]
         headers = {"Authorization": f"Bearer {admin_token}"}
-        with httpx.Client(base_url=url, headers=headers, timeout=30.0) as http:
+        with httpx.Client(base_url=urls[0], headers=headers, timeout=30.0) as http:
             wait_for_jobs(http, ledger.jobs_submitted, config.job_timeout_s)
             platform, times = read_platform(
                 database_url,
                 http,
                 started_at=since,
                 recorded=ledger.episodes_recorded,
+                in_flight=ledger.episodes_in_flight,
                 labelers=labeler_names,
                 supervisors=supervisor_names,
                 job_ids=ledger.jobs_submitted,
@@ -395,12 +437,19 @@ def run_loadtest(config: LoadTestConfig) -> LoadTestRun:
         from backend.preflight import load_settings
 
         settings = load_settings()
-        run = _measure(config, settings.database_url, settings.secret_key, config.url, {}, None)
-        run.result = {"stack": config.url, **header, **run.result}
+        database = settings.database_url.split(":", 1)[0].split("+", 1)[0]
+        run = _measure(config, settings.database_url, settings.secret_key, [config.url], {}, None)
+        run.result = {"stack": config.url, "database": database, **header, **run.result}
         return run
     robots = config.tutors + config.deployed
     with tempfile.TemporaryDirectory(prefix="dfactory-loadtest-") as tmp:
-        stack = PrivateStack(Path(tmp), robots=robots)
+        stack = PrivateStack(
+            Path(tmp),
+            robots=robots,
+            shards=config.shards,
+            postgres=config.postgres,
+            api_replicas=config.api_replicas,
+        )
         try:
             stack.start()
             worker = stack.spawn("worker", ["worker", "--concurrency", "1"])
@@ -416,16 +465,25 @@ def run_loadtest(config: LoadTestConfig) -> LoadTestRun:
                 if config.deployed:
                     _deploy_baselines(stack, http, config.deployed)
             pids = {name: proc.pid for name, proc in stack.processes.items()}
+            postgres_pid = stack.cluster.pid if stack.cluster is not None else None
+            if postgres_pid is not None:
+                pids["postgres"] = postgres_pid  # with its backends, one per connection
+            shape = {
+                "database": stack.database,
+                **({"database_version": stack.cluster.version} if stack.cluster else {}),
+                "api_replicas": len(stack.urls),
+                "shards": len(split_robots(robots, config.shards)) if robots else 0,
+            }
             run = _measure(
                 config,
                 stack.database_url,
                 stack.secret_key,
-                stack.url,
+                stack.urls,
                 pids,
                 stack.redis_url,
                 stack if config.chaos else None,
             )
         finally:
             stack.stop()
-    run.result = {"stack": "private", "robots": robots, **header, **run.result}
+    run.result = {"stack": "private", "robots": robots, **shape, **header, **run.result}
     return run

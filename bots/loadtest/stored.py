@@ -80,6 +80,21 @@ def _stored_episodes(db: Session, recorded: Sequence[str]) -> dict[str, dt.datet
     return {episode_id: ended for episode_id, ended in rows if ended is not None}
 
 
+def _ended_episodes(db: Session, in_flight: Sequence[str]) -> set[str]:
+    """Of `in_flight`, the episodes the registry shows ended, in any state."""
+    from backend.episodes.models import Episode, EpisodeStatus
+
+    return set(
+        db.scalars(
+            select(Episode.id).where(
+                Episode.id.in_(list(in_flight)),
+                Episode.ended_at.is_not(None),
+                Episode.status != EpisodeStatus.recording,
+            )
+        )
+    )
+
+
 def _recovered_episodes(db: Session, started_at: dt.datetime) -> int:
     from backend.episodes.models import Episode, EpisodeStatus
 
@@ -97,13 +112,15 @@ def read_platform(
     *,
     started_at: dt.datetime,
     recorded: Sequence[str],
+    in_flight: Sequence[str] = (),
     labelers: Sequence[str],
     supervisors: Sequence[str],
     job_ids: Sequence[str],
     grace_s: float,
 ) -> tuple[PlatformRecord, PlatformTimes]:
     """The platform's side of the ledger (module docstring); `started_at` is the run's
-    start (aware, UTC), `labelers` and `supervisors` the bots' usernames."""
+    start (aware, UTC), `recorded` the acknowledged episodes and `in_flight` those driven
+    without an acknowledgement, `labelers` and `supervisors` the bots' usernames."""
     from backend.auth.models import User
     from backend.datasets.models import Dataset
     from backend.db import make_engine, make_session_factory
@@ -126,10 +143,13 @@ def read_platform(
         while True:
             with factory() as db:
                 stored = _stored_episodes(db, recorded)
-            if len(stored) >= len(set(recorded)) or time.monotonic() > deadline:
+                ended = _ended_episodes(db, in_flight)
+            complete = len(stored) >= len(set(recorded)) and len(ended) >= len(set(in_flight))
+            if complete or time.monotonic() > deadline:
                 break
             time.sleep(0.5)
         record.episodes_stored = set(stored)
+        record.episodes_ended = ended
         with factory() as db:
             record.episodes_recovered = _recovered_episodes(db, started_at)
         times.episodes_ended_s = sorted(_since(t, started_at) for t in stored.values())

@@ -42,7 +42,7 @@ def run_pilot_benchmark(
 ) -> dict[str, Any]:
     """Run the benchmark (module docstring); ``policy`` is a policy folder (the scripted
     expert when None). Returns the JSON object ``dfactory bench pilot`` prints."""
-    from backend.kit.redis import free_port, start_redis_server
+    from kit.redis import free_port, start_redis_server
 
     probe_before = machine_probe_us()
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-pilot-") as tmp:
@@ -58,7 +58,7 @@ def run_pilot_benchmark(
         url = f"redis://127.0.0.1:{port}/0"
         env = {**os.environ, "DFACTORY_REDIS_URL": url, "DFACTORY_STORAGE_DIR": str(storage)}
         shard = subprocess.Popen(
-            [sys.executable, "-m", "backend.cli", "fleet", "--robots", str(robots)], env=env
+            [sys.executable, "-m", "cli", "fleet", "--robots", str(robots)], env=env
         )
         try:
             result = _measure(url, storage, robots, seconds, task, command_hz)

@@ -1,7 +1,8 @@
 """The API keeps its OpenAPI contract: schemathesis calls every operation over HTTP.
 
 Once with an admin's API token (every guard passes, so the handlers run) and once without
-credentials. Each response must be no server error, and its status code, content type,
+credentials; then the stateful phase as the admin, sequences of calls linked by the ids one
+response hands the next. Each response must be no server error, and its status code, content type,
 headers and body must be the documented ones; invalid input must be refused and a 405 must
 list the methods the path serves. The run is bounded and repeatable (a few examples per
 operation, deterministic generation, one worker) so it takes seconds, and the caller's own
@@ -94,6 +95,25 @@ def test_every_operation_as_admin(api: ApiServer, db: Session, tmp_path: Path) -
     # Still an admin at the end, so every call above ran as one (not as a revoked token).
     me = httpx.get(f"{api.url}/api/auth/me", headers=bearer(token))
     assert me.status_code == 200 and "admin" in me.json()["roles"], me.text
+
+
+def test_sequences_of_operations_linked_by_their_ids_as_admin(
+    api: ApiServer, db: Session, tmp_path: Path
+) -> None:
+    """The stateful phase: scenarios that feed one response's ids into the next call, over
+    the links schemathesis infers from the document (a created row read, changed, deleted)."""
+    admin = make_user(db, "admin")
+    token, own = auth_service.create_api_token(db, admin, "contract stateful")
+    db.commit()
+    _schemathesis(
+        api,
+        tmp_path,
+        "--header",
+        f"Authorization: Bearer {token}",
+        phases="stateful",
+        examples=80,
+        env={"CONTRACT_OWN_TOKEN_ID": str(own.id), "CONTRACT_OWN_USER_ID": str(admin.id)},
+    )
 
 
 def test_every_operation_without_credentials(api: ApiServer, tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ import sys
 def test_bench_label_loses_no_label_and_reports_every_measure() -> None:
     result = subprocess.run(
         [
-            *(sys.executable, "-m", "backend.cli", "bench", "label", "--json"),
+            *(sys.executable, "-m", "cli", "bench", "label", "--json"),
             *("--labelers", "3", "--seconds", "4", "--episodes", "4", "--tasks", "pick_place"),
             *("--speedup", "50"),
         ],

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from typing import Any
 
-BENCH_QUEUE = (sys.executable, "-m", "backend.cli", "bench", "queue")
+BENCH_QUEUE = (sys.executable, "-m", "cli", "bench", "queue")
 
 
 def _report(*args: str) -> dict[str, Any]:

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from typing import Any
 
-BENCH_RANKING = (sys.executable, "-m", "backend.cli", "bench", "ranking")
+BENCH_RANKING = (sys.executable, "-m", "cli", "bench", "ranking")
 
 
 def _report(*args: str) -> dict[str, Any]:

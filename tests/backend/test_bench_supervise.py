@@ -21,7 +21,7 @@ KEYS = (
 def test_bench_supervise_answers_the_stalled_robots_alerts_and_reports_them() -> None:
     result = subprocess.run(
         [
-            *(sys.executable, "-m", "backend.cli", "bench", "supervise"),
+            *(sys.executable, "-m", "cli", "bench", "supervise"),
             *("--robots", "2", "--seconds", "14", "--supervisors", "1", "--stalling", "0.5"),
         ],
         capture_output=True,

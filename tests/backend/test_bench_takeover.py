@@ -10,7 +10,7 @@ import sys
 def test_bench_takeover_times_every_takeover_without_errors() -> None:
     result = subprocess.run(
         [
-            *(sys.executable, "-m", "backend.cli", "bench", "takeover"),
+            *(sys.executable, "-m", "cli", "bench", "takeover"),
             *("--robots", "2", "--takeovers", "4"),
         ],
         capture_output=True,

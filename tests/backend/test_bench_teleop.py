@@ -10,7 +10,7 @@ import sys
 def test_bench_teleop_on_two_shards_loses_nothing_and_measures_every_session() -> None:
     result = subprocess.run(
         [
-            *(sys.executable, "-m", "backend.cli", "bench", "teleop"),
+            *(sys.executable, "-m", "cli", "bench", "teleop"),
             *("--sessions", "4", "--seconds", "4", "--shards", "2", "--bot-processes", "1"),
         ],
         capture_output=True,

@@ -15,9 +15,9 @@ import pytest
 from pydantic import ValidationError
 
 from backend.config import Settings
-from backend.kit.redis import free_port
+from kit.redis import free_port
 
-DFACTORY = [sys.executable, "-m", "backend.cli"]
+DFACTORY = [sys.executable, "-m", "cli"]
 
 
 def _env(tmp_path: Path, **overrides: str) -> dict[str, str]:

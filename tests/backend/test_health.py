@@ -54,7 +54,7 @@ def test_fleet_follows_real_shard_heartbeats(http: httpx.Client, settings: Setti
         "DFACTORY_STORAGE_DIR": str(settings.storage_dir),
     }
     shard = subprocess.Popen(
-        [sys.executable, "-m", "backend.cli", "fleet", "--robots", "2", "--shard", "3"], env=env
+        [sys.executable, "-m", "cli", "fleet", "--robots", "2", "--shard", "3"], env=env
     )
     try:
         _wait_for(lambda: _fleet(http)["status"] == "ok", 60)

@@ -7,19 +7,19 @@ from alembic.migration import MigrationContext
 from sqlalchemy import inspect, text
 
 from backend import migrate
-from backend.db import Base, import_all_models, make_engine
+from backend.all_models import metadata
+from backend.db import make_engine
 
 EXPECTED_TABLES = {"user", "user_session", "api_token", "robot", "task", "episode"}
 
 
 def test_upgrade_creates_schema_matching_models(any_database_url: str) -> None:
     migrate.upgrade(any_database_url)
-    import_all_models()
     engine = make_engine(any_database_url)
     with engine.connect() as conn:
         tables = set(inspect(conn).get_table_names())
         assert EXPECTED_TABLES <= tables
-        diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+        diff = compare_metadata(MigrationContext.configure(conn), metadata)
         assert diff == [], f"models and migrations disagree: {diff}"
     engine.dispose()
 

@@ -31,11 +31,11 @@ from backend.fleet.models import Task
 from backend.fleet.service import ensure_robot
 from backend.queue import service as queue_service
 from backend.queue.models import TeleopSession
-from backend.viewer import wire
 from sim_fleet import bus
-from tests.backend.viewer.process import viewer_process
 from tests.factories import bearer, make_user, token_for
 from tests.services import ApiServer
+from tests.viewer.process import viewer_process
+from viewer import wire
 
 T, L, S, A = Role.tutor, Role.labeler, Role.supervisor, Role.admin
 SIGNED_IN = frozenset({T, L, S, A})

@@ -14,8 +14,8 @@ import redis
 from pydantic import ValidationError
 
 from backend.config import DEFAULT_SECRET_KEY, Settings
-from backend.kit.redis import redact_url
 from backend.preflight import PreflightError, check_redis
+from kit.redis import redact_url
 
 READ_SETTINGS = (
     "from backend.config import Settings; s = Settings(); "

@@ -5,7 +5,7 @@ from __future__ import annotations
 import httpx
 import pytest
 
-from backend.kit.security_headers import same_origin_relative
+from kit.security_headers import same_origin_relative
 
 
 def _policy(response: httpx.Response) -> dict[str, set[str]]:

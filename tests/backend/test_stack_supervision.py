@@ -25,11 +25,11 @@ import pytest
 import redis
 
 from backend.health.monitor import PERIOD_S
-from backend.kit.redis import free_port
+from kit.redis import free_port
 from tests.backend.teleop.tutor import Tutor
 from tests.backend.viewer.hand import ViewerHand
 
-DFACTORY = [sys.executable, "-m", "backend.cli"]
+DFACTORY = [sys.executable, "-m", "cli"]
 pytestmark = pytest.mark.slow
 
 
@@ -291,23 +291,21 @@ def test_secrets_are_generated_private_and_never_printed(stack: RunningStack) ->
 
 
 def test_a_killed_fleet_shard_comes_back(stack: RunningStack) -> None:
-    shard = stack.pid_of(lambda cmd: "backend.cli fleet" in cmd)
+    shard = stack.pid_of(lambda cmd: "-m cli fleet" in cmd)
     _kill_and_check_recovery(stack, shard, "fleet shard 0")
-    assert stack.pid_of(lambda cmd: "backend.cli fleet" in cmd) != shard
+    assert stack.pid_of(lambda cmd: "-m cli fleet" in cmd) != shard
 
 
 def test_a_killed_recorder_process_is_recovered_with_its_shard(stack: RunningStack) -> None:
-    shard = stack.pid_of(lambda cmd: "backend.cli fleet" in cmd)
+    shard = stack.pid_of(lambda cmd: "-m cli fleet" in cmd)
     recorder = stack.pid_of(lambda cmd: "spawn_main" in cmd, parent=shard)
     _kill_and_check_recovery(stack, recorder, "fleet shard 0")
-    assert stack.pid_of(lambda cmd: "backend.cli fleet" in cmd) != shard
+    assert stack.pid_of(lambda cmd: "-m cli fleet" in cmd) != shard
 
 
 def test_a_killed_worker_comes_back(stack: RunningStack) -> None:
-    worker = stack.pid_of(lambda cmd: "backend.cli worker" in cmd)
-    others = {
-        pid for pid, (_, cmd) in stack.descendants().items() if "backend.cli worker" not in cmd
-    }
+    worker = stack.pid_of(lambda cmd: "-m cli worker" in cmd)
+    others = {pid for pid, (_, cmd) in stack.descendants().items() if "-m cli worker" not in cmd}
     logged = len(stack.stderr)
     os.kill(worker, signal.SIGKILL)
     _wait_for(
@@ -325,7 +323,7 @@ def test_a_killed_worker_comes_back(stack: RunningStack) -> None:
         return pids != [worker] and bool(pids) and workers["status"] == "ok"
 
     _wait_for("a new worker's heartbeat", new_worker_beats, 60)
-    assert stack.pid_of(lambda cmd: "backend.cli worker" in cmd) != worker
+    assert stack.pid_of(lambda cmd: "-m cli worker" in cmd) != worker
     # The rest of the factory never stopped.
     assert others <= set(stack.descendants())
 

@@ -42,7 +42,7 @@ def dataset_folder(root: Path) -> Path:
 def dfactory_train(*args: str) -> subprocess.CompletedProcess[str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("DFACTORY_")}
     return subprocess.run(
-        [sys.executable, "-m", "backend.cli", "train", *args],
+        [sys.executable, "-m", "cli", "train", *args],
         capture_output=True,
         text=True,
         env=env,

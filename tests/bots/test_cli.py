@@ -11,7 +11,7 @@ from pathlib import Path
 from backend.config import Settings
 from tests.services import ApiServer
 
-DFACTORY = [sys.executable, "-m", "backend.cli"]
+DFACTORY = [sys.executable, "-m", "cli"]
 
 
 def _env(settings: Settings) -> dict[str, str]:

@@ -62,6 +62,22 @@ def test_a_lost_episode_is_reported() -> None:
     assert result["ledger_match"] is False
 
 
+def test_an_episode_in_flight_through_a_fault_may_end_recovered_but_not_go_missing() -> None:
+    """Driven, never acknowledged (its ``finish`` died with the API, or the shard died
+    under it): the registry must still end it, in any state."""
+    ledger = _ledger()
+    ledger.episodes_in_flight = ["e4", "e5"]
+    platform = _platform()
+    platform.episodes_ended = {"e4", "e5"}  # e.g. e4 recovered from its partial file
+    result = compare(ledger, platform)
+    assert result["episodes_in_flight"] == 2 and result["episodes_lost"] == 0
+    assert result["ledger_match"] is True
+    platform.episodes_ended = {"e4"}  # e5 still recording, or never registered
+    result = compare(ledger, platform)
+    assert result["episodes_in_flight_missing"] == 1 and result["episodes_lost"] == 1
+    assert result["ledger_match"] is False
+
+
 def test_a_lost_label_is_reported_per_labeler_and_kind() -> None:
     platform = _platform()
     # As many labels in all, but one labeler's mcq is missing and another's is extra.
@@ -133,7 +149,7 @@ def test_a_short_load_test_loses_nothing(tmp_path: Path) -> None:
     """Tutors, labelers, a supervisor over two baseline robots, REST clients and jobs at
     once on a private stack: everything the bots did is stored, and the report says so."""
     out = tmp_path / "report"
-    command = [sys.executable, "-m", "backend.cli", "loadtest", "--tutors", "3"]
+    command = [sys.executable, "-m", "cli", "loadtest", "--tutors", "3"]
     command += ["--labelers", "2", "--supervisors", "1", "--minutes", "0.75", "--json"]
     command += ["--labeler-speedup", "10", "--job-interval", "20", "--out", str(out)]
     env = {k: v for k, v in os.environ.items() if not k.startswith("DFACTORY_")}

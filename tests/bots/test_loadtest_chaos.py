@@ -1,9 +1,14 @@
-"""``dfactory loadtest --chaos``: the drill schedule and its summary (the run itself is a
-command: docs/benchmarks.md, "Load test")."""
+"""``dfactory loadtest --chaos``: the drill schedule, its summary, and one short run with
+every drill that must end with an exact ledger match."""
 
 from __future__ import annotations
 
 import itertools
+import json
+import os
+import subprocess
+import sys
+from typing import Any
 
 import pytest
 
@@ -15,6 +20,7 @@ from bots.loadtest.chaos import (
     schedule_drills,
     summarize_drills,
 )
+from bots.loadtest.drills import RECOVERY_TIMEOUT_S
 
 
 def test_every_drill_runs_once_inside_the_window_apart_from_the_others() -> None:
@@ -52,3 +58,45 @@ def test_a_drill_that_did_not_recover_fails_the_summary() -> None:
     assert summary["drills_recovered"] is False
     assert summary["drill_recovery_max_s"] == 3.5
     assert [d["process"] for d in summary["drills"]] == ["api", "worker"]
+
+
+@pytest.fixture(scope="module")
+def chaos_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One short ``dfactory loadtest --chaos`` on a private stack: every drill, once."""
+    out = tmp_path_factory.mktemp("chaos")
+    command = [sys.executable, "-m", "cli", "loadtest", "--tutors", "2", "--labelers", "1"]
+    command += ["--supervisors", "0", "--minutes", "1", "--chaos", "--labeler-speedup", "10"]
+    command += ["--job-interval", "20", "--grace", "15", "--json", "--out", str(out)]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DFACTORY_")}
+    proc = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.stdout.strip(), proc.stderr[-3000:]
+    result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    result["exit_status"] = proc.returncode
+    return result
+
+
+@pytest.mark.slow
+def test_nothing_acknowledged_is_lost_through_the_drills(chaos_run: dict[str, Any]) -> None:
+    assert chaos_run["ledger_match"] is True, chaos_run
+    assert chaos_run["exit_status"] == 0
+    assert chaos_run["episodes_recorded"] > 0 and chaos_run["episodes_lost"] == 0
+    # Driven without an acknowledgement (the finish died with the API, the shard died under
+    # it): ended all the same, `recovered` included, never missing.
+    assert chaos_run["episodes_in_flight_missing"] == 0
+    assert chaos_run["labels_sent"] > 0 and chaos_run["labels_lost"] == 0
+    assert chaos_run["jobs_submitted"] >= 2 and chaos_run["jobs_lost"] == 0
+    assert chaos_run["jobs_duplicated"] == 0 and chaos_run["jobs_unfinished"] == 0
+    assert chaos_run["jobs_succeeded"] + chaos_run["jobs_failed"] == chaos_run["jobs_submitted"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("process", DRILLS)
+def test_each_drill_killed_its_process_and_the_factory_recovered(
+    chaos_run: dict[str, Any], process: str
+) -> None:
+    drills = {d["process"]: d for d in chaos_run["drills"]}
+    assert set(drills) == set(DRILLS)
+    drill = drills[process]
+    assert drill["pid"] > 0, f"the {process} drill found no process to kill"
+    assert drill["restarts"] >= 1
+    assert drill["recovery_s"] is not None and drill["recovery_s"] < RECOVERY_TIMEOUT_S

@@ -89,3 +89,13 @@ def test_a_fumble_rises_closes_on_nothing_reopens_and_comes_back() -> None:
     assert heights[0] == 0.0 and heights[-1] < 1e-3
     assert any(closed) and not closed[0] and not closed[-1]
     assert st.fumble_pose(total + 1e-6, speed) is None
+
+
+def test_clumsy_styles_are_seeded_and_sit_at_the_slow_careless_end_of_every_range() -> None:
+    assert st.clumsy_style(3) == st.clumsy_style(3) != st.clumsy_style(4)
+    for seed in range(100):
+        style = st.clumsy_style(seed)
+        assert st.CLUMSY_SPEED_RANGE[0] <= style.speed <= st.CLUMSY_SPEED_RANGE[1]
+        assert style.regrasp_probability >= st.CLUMSY_REGRASP_PROBABILITY_RANGE[0]
+        assert style.pause_rate_hz >= st.CLUMSY_PAUSE_RATE_RANGE_HZ[0]
+        assert style.failure_probability >= st.CLUMSY_FAILURE_PROBABILITY_RANGE[0]

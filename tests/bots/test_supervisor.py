@@ -18,9 +18,9 @@ from sqlalchemy.orm import Session
 
 from backend.auth.models import ApiToken, User
 from backend.config import Settings
-from backend.supervision.bench import register_baseline
 from bots.client import Credentials
 from bots.supervisor import run_supervisors, summarize
+from bots.takeover_bench import register_baseline
 from tests.factories import bearer, make_user, token_for
 from tests.services import ApiServer
 from tests.sim_fleet.pilot.test_pilot import _robots, _wait
@@ -104,7 +104,7 @@ def test_bot_supervisor_command_creates_supervisor_accounts_and_revokes_its_toke
         DFACTORY_STORAGE_DIR=str(settings.storage_dir),
         DFACTORY_SECRET_KEY=settings.secret_key,
     )
-    command = [sys.executable, "-m", "backend.cli", "bot-supervisor", "--url", api.url]
+    command = [sys.executable, "-m", "cli", "bot-supervisor", "--url", api.url]
     bad = subprocess.run(
         [*command, "--until", "later"], env=env, cwd=tmp_path, capture_output=True, text=True
     )

@@ -10,7 +10,7 @@ import redis
 from playwright.sync_api import Browser, sync_playwright
 
 from backend.config import Settings
-from tests.backend.viewer.process import viewer_process
+from tests.viewer.process import viewer_process
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]

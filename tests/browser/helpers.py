@@ -17,9 +17,9 @@ from playwright.sync_api import Browser, FrameLocator, Page
 from sqlalchemy.orm import Session
 
 from backend.episodes.ingest import apply_event
-from backend.viewer import wire
 from tests.factories import PASSWORD
 from tests.services import ApiServer
+from viewer import wire
 
 VIEWPORT = {"width": 1366, "height": 768}  # the most common laptop screen
 
@@ -60,6 +60,7 @@ def record_episode(
         "episode_id": episode_id,
         "robot_id": robot_id,
         "task": task,
+        "seed": 0,
         "tutor_id": tutor_id,
         "mode": "teleop",
         "started_at": time.time() - 20.0,

@@ -16,7 +16,6 @@ from playwright.sync_api import Browser, Page, expect
 from sqlalchemy.orm import Session
 
 from backend.config import Settings
-from backend.viewer.scene import RobotPoser, WorkcellGeometry
 from sim_fleet.episode_reader import read_episode
 from sim_fleet.robot import model as sonny
 from sim_fleet.robot.workcell import OBJECT_NAMES
@@ -24,6 +23,7 @@ from tests.backend.replay.episodes import recorded_episode
 from tests.browser.helpers import log_in
 from tests.factories import make_user
 from tests.services import ApiServer
+from viewer.scene import RobotPoser, WorkcellGeometry
 
 pytestmark = pytest.mark.browser
 PLAYER = "window.dfactoryReplay.player"

@@ -9,7 +9,7 @@ import sys
 
 def test_bench_fleet_prints_the_shards_timing_and_the_machine_probe() -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "backend.cli", "bench", "fleet", "--robots", "3", "--seconds", "1"],
+        [sys.executable, "-m", "cli", "bench", "fleet", "--robots", "3", "--seconds", "1"],
         capture_output=True,
         text=True,
         timeout=120,
@@ -26,4 +26,22 @@ def test_bench_fleet_prints_the_shards_timing_and_the_machine_probe() -> None:
     # The ratio that travels between machines: the shard's CPU per robot tick over the bare
     # step; a tick costs at least its own physics.
     assert 0 < report["mujoco_us_per_robot_step"] < report["cpu_us_per_robot_tick"]
+    assert report["overhead_vs_bare_physics"] > 1.0
+
+
+def test_several_shards_run_at_once_and_the_fleet_sums_them() -> None:
+    command = ["bench", "fleet", "--robots", "2", "--seconds", "1", "--shards", "2"]
+    result = subprocess.run(
+        [sys.executable, "-m", "cli", *command],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        check=True,
+    )
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    shards = report["per_shard"]
+    assert report["shards"] == 2 and report["robots"] == 4 and len(shards) == 2
+    assert all(s["recording"] and s["episode_files"] == 2 for s in shards)
+    assert report["real_time_factor"] == min(s["real_time_factor"] for s in shards)
+    assert report["cpu_cores_used"] == round(sum(s["cpu_cores_used"] for s in shards), 3)
     assert report["overhead_vs_bare_physics"] > 1.0

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import redis
 
-from sim_fleet import bus
+from sim_fleet import bus, contract
 from sim_fleet.episode_reader import read_episode
 from sim_fleet.shard import RECORD_HZ, Shard, tick_phase
 
@@ -373,7 +373,7 @@ def test_shard_killed_mid_episode_is_recovered_on_restart(
         "DFACTORY_STORAGE_DIR": str(tmp_path),
         "MUJOCO_GL": "egl",
     }
-    argv = [sys.executable, "-m", "backend.cli", "fleet", "--robots", "1", "--shard", "0"]
+    argv = [sys.executable, "-m", "cli", "fleet", "--robots", "1", "--shard", "0"]
     proc = subprocess.Popen(argv, env=env)
     try:
         deadline = time.monotonic() + 60
@@ -472,7 +472,8 @@ def test_the_pending_event_is_fsynced_before_its_rename_and_its_folder_after(
     folder = tmp_path / "episodes" / "2026" / "01" / "01"
     folder.mkdir(parents=True)
     (folder / "ep1.mcap").write_bytes(b"mcap")
-    shard._announce_finished(folder / "ep1.mcap", {"episode_id": "ep1", "robot_id": "s00-r000"})
+    event = contract.EpisodeFinished(episode_id="ep1", robot_id="s00-r000")
+    shard.episodes.announce_finished(folder / "ep1.mcap", event)
     assert [p for p in synced if "ep1" in p or p == str(folder)] == [
         str(folder / "ep1.mcap.event.json.tmp"),
         str(folder),
@@ -484,7 +485,7 @@ def test_the_pending_event_is_fsynced_before_its_rename_and_its_folder_after(
 def test_an_episode_ended_while_redis_is_down_is_registered_once_it_is_back(
     tmp_path: Path,
 ) -> None:
-    from backend.kit.redis import free_port, start_redis_server
+    from kit.redis import free_port, start_redis_server
 
     port = free_port()
     server = start_redis_server(port, tmp_path / "redis")
@@ -523,7 +524,7 @@ def test_shards_tick_on_one_grid_each_at_its_own_phase(
     for number in (0, 1, 3):
         other = Shard(redis_client, shard=number, n_robots=1, episodes_dir=tmp_path / "e")
         try:
-            first = other._first_tick_time()
+            first = other.clock.first_tick_time()
             on_monotonic = first - time.perf_counter() + time.monotonic()
             # The next grid point: at most one period plus the largest phase here (3/4) away.
             assert 0 < first - time.perf_counter() <= other.period_s * 1.76

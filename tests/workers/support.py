@@ -93,7 +93,7 @@ def worker_env(settings: Settings, **overrides: str) -> dict[str, str]:
 def start_worker(settings: Settings, **env: str) -> subprocess.Popen[bytes]:
     """Start `dfactory worker` in its own process group; returns once it answers a ping."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "backend.cli", "worker", "--concurrency", "1"],
+        [sys.executable, "-m", "cli", "worker", "--concurrency", "1"],
         env=worker_env(settings, **env),
         start_new_session=True,
     )

@@ -9,7 +9,7 @@ import sys
 
 def test_bench_vn_prints_json() -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "backend.cli", "bench", "vn", "--episodes", "3", "--json"],
+        [sys.executable, "-m", "cli", "bench", "vn", "--episodes", "3", "--json"],
         capture_output=True,
         text=True,
         timeout=120,

@@ -1,5 +1,6 @@
 """The export_lerobot job through the API: a dataset of bot demonstrations exported and
-downloaded as a tarball; a filter naming episodes outside the dataset is refused."""
+downloaded as a tarball; a dataset built from the task's episodes at the raw rate and
+exported with a video in one job; bad filters are refused and make no job."""
 
 from __future__ import annotations
 
@@ -36,18 +37,27 @@ def test_export_job_downloads_a_lerobot_tarball_and_refuses_a_bad_filter(
     vn = submit_job(http, admin, "velocity_normalization", {"task": TASK, "vn": {"rate_hz": 10}})
     assert run_job(str(vn["id"]), run_vn_job, settings) == "succeeded"
 
+    dataset_id = http.get(f"/api/jobs/{vn['id']}", headers=admin).json()["result"]["dataset_id"]
+
     jobs_before = db.scalar(select(func.count()).select_from(Job))
-    refused = http.post(
-        "/api/jobs",
-        headers=admin,
-        json={"kind": "export_lerobot", "params": {"task": TASK, "episode_ids": ["nope"]}},
-    )
-    assert refused.status_code == 422, refused.text
-    assert refused.json()["error"]["detail"]["missing"] == ["nope"]
+    refusals = [
+        ({"dataset_id": dataset_id, "episode_ids": ["nope"]}, "missing"),
+        ({"task": TASK, "outcome": "nope"}, "filter"),
+        ({"dataset_id": dataset_id, "rate": "raw"}, None),
+        ({"task": TASK, "rate": "fast"}, None),
+    ]
+    for params, detail in refusals:
+        refused = http.post(
+            "/api/jobs", headers=admin, json={"kind": "export_lerobot", "params": params}
+        )
+        assert refused.status_code == 422, (params, refused.text)
+        if detail is not None:
+            assert detail in refused.json()["error"]["detail"]
     db.expire_all()
     assert db.scalar(select(func.count()).select_from(Job)) == jobs_before
 
-    job = submit_job(http, admin, "export_lerobot", {"task": TASK})
+    # A built dataset, exported and downloaded.
+    job = submit_job(http, admin, "export_lerobot", {"dataset_id": dataset_id})
     early = http.get(f"/api/exports/{job['id']}/download", headers=admin)
     assert early.status_code == 409
     assert run_job(str(job["id"]), run_export_job, settings) == "succeeded"
@@ -63,3 +73,17 @@ def test_export_job_downloads_a_lerobot_tarball_and_refuses_a_bad_filter(
     assert "lerobot/meta/episodes/chunk-000/file-000.parquet" in names
     assert info["total_episodes"] == 2
     assert info["total_frames"] == done["result"]["frame_count"]
+
+    # From the task's episodes at the raw rate, built and exported in one job, with a video.
+    params = {"task": TASK, "rate": "raw", "vn": {"rate_hz": 5}, "limit": 1}
+    params.update(with_videos=True, cameras=["head_cam"], width=32, height=32)
+    raw = submit_job(http, admin, "export_lerobot", params)
+    assert run_job(str(raw["id"]), run_export_job, settings) == "succeeded"
+    result = http.get(f"/api/jobs/{raw['id']}", headers=admin).json()["result"]
+    assert result["dataset_id"] is None and result["episode_count"] == 1 and result["fps"] == 5
+    assert result["videos"] == ["observation.images.head_cam"]
+    folder = settings.storage_dir / result["path"]
+    info = json.loads((folder / "meta/info.json").read_text())
+    assert info["dfactory"]["selection"] == "uniform"
+    assert (folder / "videos/observation.images.head_cam/chunk-000/file-000.mp4").is_file()
+    assert not (folder.parent / "dataset").exists()

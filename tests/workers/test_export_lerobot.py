@@ -1,5 +1,6 @@
 """The LeRobot v3 export of a built dataset: files and values against the source dataset,
-and the export loaded by LeRobot 0.4.4's own dataset classes."""
+videos decoded with PyAV (one frame per dataset frame, per-episode spans), and the export
+loaded by LeRobot 0.4.4's own dataset classes (with videos: see `lerobot_driver`)."""
 
 from __future__ import annotations
 
@@ -8,15 +9,17 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+import av
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from bots.demonstrations import record_demonstrations
 from tests.workers.export.lerobot_env import RegistryUnreachable, lerobot_python
 from workers.datasets.synthetic import record_synthetic_episodes
 from workers.datasets.training_view import TrainingFrames, load_training_frames
 from workers.datasets.vn_dataset import EpisodeSource, build_vn_dataset
-from workers.export.lerobot import LeRobotExport, write_lerobot_dataset
+from workers.export.lerobot import DatasetVideos, LeRobotExport, write_lerobot_dataset
 from workers.vn import VNParams
 
 DRIVER = Path(__file__).parent / "export" / "lerobot_driver.py"
@@ -150,3 +153,107 @@ def test_lerobot_loads_the_export(
     np.testing.assert_allclose(last["action"][:6], frames.columns["action.target_pos"][-1])
     assert first["intervention"] is False
     assert "observation.state" in seen["stats_keys"]
+
+
+VIDEO_CAMERAS = ("head_cam", "right_wrist_cam")
+VIDEO_W, VIDEO_H = 64, 48
+TRIM_S = (2.0, 6.0)
+
+
+@pytest.fixture(scope="module")
+def with_videos(tmp_path_factory: pytest.TempPathFactory) -> tuple[TrainingFrames, LeRobotExport]:
+    """Two bot demonstrations (the robot's real joints, so they render), the first trimmed
+    to `TRIM_S`, built at 10 Hz VN and exported with two cameras at 64×48."""
+    root = tmp_path_factory.mktemp("videos")
+    demos = record_demonstrations(root, 2, ["pick_place"], [None], seed=3)
+    sources = [EpisodeSource(d.episode_id, root / d.finished["file_path"]) for d in demos]
+    sources[0] = EpisodeSource(sources[0].episode_id, sources[0].path, *TRIM_S)
+    dataset = root / "dataset"
+    dataset.mkdir()
+    build_vn_dataset(
+        sources, VNParams(rate_hz=10.0), dataset, name="v", task="pick_place", dataset_id="v"
+    )
+    videos = DatasetVideos(VIDEO_CAMERAS, VIDEO_W, VIDEO_H, {s.episode_id: s.path for s in sources})
+    export = write_lerobot_dataset(dataset, root / "out", videos=videos)
+    return load_training_frames(dataset), export
+
+
+def _decode(path: Path) -> tuple[list[float], float]:
+    """Each frame's time [s] and the stream's frame rate."""
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        times = [float(f.pts * f.time_base) for f in container.decode(stream)]
+        assert stream.average_rate is not None
+        return times, float(stream.average_rate)
+
+
+def test_videos_hold_one_frame_per_dataset_frame_of_the_kept_span(
+    with_videos: tuple[TrainingFrames, LeRobotExport],
+) -> None:
+    frames, export = with_videos
+    out = export.out_dir
+    info = json.loads((out / "meta/info.json").read_text())
+    assert (
+        info["video_path"] == "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+    )
+    feature = info["features"]["observation.images.head_cam"]
+    assert feature["dtype"] == "video" and feature["shape"] == [VIDEO_H, VIDEO_W, 3]
+    assert feature["names"] == ["height", "width", "channels"]
+    assert feature["info"]["video.codec"] == "h264"
+    assert feature["info"]["video.pix_fmt"] == "yuv420p"
+    assert feature["info"]["video.fps"] == 10
+    # The trimmed episode's frames all lie inside its kept span.
+    kept = frames.columns["source_t_s"][frames.episode_rows(0), 0]
+    assert kept.min() >= TRIM_S[0] - 1e-6 and kept.max() <= TRIM_S[1] + 1e-6
+
+    episodes = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    for camera in VIDEO_CAMERAS:
+        key = f"videos/observation.images.{camera}"
+        path = out / f"videos/observation.images.{camera}/chunk-000/file-000.mp4"
+        assert path.relative_to(out).as_posix() in export.video_files
+        times, fps = _decode(path)
+        assert fps == 10 and len(times) == frames.frame_count
+        for e, row in enumerate(episodes):
+            rows = frames.episode_rows(e)
+            assert (row[f"{key}/chunk_index"], row[f"{key}/file_index"]) == (0, 0)
+            assert row[f"{key}/from_timestamp"] == pytest.approx(rows.start / 10)
+            assert row[f"{key}/to_timestamp"] == pytest.approx(rows.stop / 10)
+            inside = [
+                t
+                for t in times
+                if row[f"{key}/from_timestamp"] - 1e-6 <= t < row[f"{key}/to_timestamp"] - 1e-6
+            ]
+            assert len(inside) == rows.stop - rows.start
+
+
+def test_lerobot_loads_the_export_with_videos(
+    with_videos: tuple[TrainingFrames, LeRobotExport],
+) -> None:
+    try:
+        python = lerobot_python()
+    except RegistryUnreachable as exc:
+        pytest.skip(f"LeRobot 0.4.4 could not be installed, the registry is unreachable: {exc}")
+    frames, export = with_videos
+    done = subprocess.run(
+        [str(python), str(DRIVER), str(export.out_dir)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=export.out_dir.parent,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    seen: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
+    keys = [f"observation.images.{c}" for c in VIDEO_CAMERAS]
+    assert seen["video_keys"] == keys
+    assert seen["shapes"][keys[0]] == [VIDEO_H, VIDEO_W, 3]
+    assert (
+        seen["video_files"] == [f"videos/{keys[0]}/chunk-000/file-000.mp4"] * frames.episode_count
+    )
+    first, last = seen["items"]
+    assert first[keys[0]] == last[keys[1]] == [3, VIDEO_H, VIDEO_W]
+    # LeRobot asked for the first and the last dataset frame; each decoded to that frame of
+    # the file (one file holds every episode, so video frame k is dataset frame k).
+    by_camera = {key: [d for d in seen["decoded"] if key in d["path"]] for key in keys}
+    for decoded in by_camera.values():
+        assert [d["frame"] for d in decoded] == [0, frames.frame_count - 1]
+        assert decoded[-1]["frames"] == frames.frame_count

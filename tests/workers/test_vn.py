@@ -12,7 +12,6 @@ from workers.vn import (
     TaskSpeedStats,
     VNInputError,
     VNParams,
-    benchmark_pure_vn,
     median_perceived_speed,
     perceived_speed_variance,
     select_frames,
@@ -22,6 +21,7 @@ from workers.vn import (
     task_statistics,
     uniform_frames,
 )
+from workers.vn_bench import benchmark_pure_vn
 from workers.vn_synthetic import OperatorStyle, demonstration, mixed_style_demonstrations
 
 RATE_SRC_HZ = 50.0

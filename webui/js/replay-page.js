@@ -86,7 +86,8 @@ function wireVideo(player, episode) {
   const video = $('video');
   for (const name of names) select.add(new Option(name, name));
   const sync = () => {
-    const t = Math.max(0, player.currentTime - player.startTime);
+    // A trimmed episode's video starts at its kept span.
+    const t = Math.max(0, player.currentTime - player.startTime - (episode.trim_start_s || 0));
     video.playbackRate = player.speed;
     if (player.playing && video.paused) video.play().catch(() => null);
     if (!player.playing && !video.paused) video.pause();

@@ -15,10 +15,12 @@ job was submitted with, computed at the recorded frames, is read at the selected
 from __future__ import annotations
 
 import shutil
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy import select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
 from backend.datasets import service as datasets_service
 from backend.db import session_scope
@@ -29,7 +31,7 @@ from backend.rewards.models import RewardArtifact
 from backend.rewards.repository import load_markers
 from workers.datasets.frame_labels import RewardTracks, read_reward_tracks
 from workers.datasets.publish import dataset_id_for, make_durable, publish_dir, staging_dir
-from workers.datasets.vn_dataset import EpisodeSource, build_vn_dataset
+from workers.datasets.vn_dataset import DatasetBuild, EpisodeSource, Progress, build_vn_dataset
 from workers.runtime import JobContext, JobInputError, JobOutcome
 from workers.vn import VNParams
 
@@ -121,14 +123,23 @@ def _reward_tracks(
         raise JobInputError(f"reward artifact {artifact_id} cannot be read: {exc}") from None
 
 
-def run_vn_job(ctx: JobContext) -> JobOutcome:
-    """Build the job's dataset; see the module docstring. Raises what the build raises."""
-    params = ctx.params
+def build_dataset(
+    sessions: sessionmaker[Session],
+    storage_dir: Path,
+    params: Mapping[str, Any],
+    out_dir: Path,
+    *,
+    dataset_id: str,
+    job_id: str,
+    progress: Progress,
+) -> tuple[DatasetBuild, list[EpisodeSource]]:
+    """Build the dataset of a VN job's ``params`` (as `prepare_vn_params` stored them) into
+    the empty folder ``out_dir``; returns the build and the episodes it read. Raises what
+    `build_vn_dataset` raises, and JobInputError when the task or every episode is gone."""
     vn_params = VNParams.from_dict(params["vn"])
-    dataset_id = dataset_id_for(ctx.job_id)
     episode_ids = list(params["episode_ids"])
-    for db in session_scope(ctx.sessions):
-        sources, gone = episode_sources(db, ctx.settings.storage_dir, episode_ids)
+    for db in session_scope(sessions):
+        sources, gone = episode_sources(db, storage_dir, episode_ids)
         task = db.get(Task, int(params["task_id"]))
         if task is None:
             raise JobInputError(f"task {params.get('task')!r} no longer exists")
@@ -137,26 +148,41 @@ def run_vn_job(ctx: JobContext) -> JobOutcome:
         artifact = _reward_artifact(db, dataset_id, params.get("reward_artifact_id"))
     if not sources:
         raise JobInputError(f"all {len(gone)} episodes of the job are gone: {gone[:3]}")
-    rewards = _reward_tracks(ctx.settings.storage_dir, artifact, episode_ids)
-    ctx.report(0.0, f"reading {len(sources)} episodes", force=True)
+    rewards = _reward_tracks(storage_dir, artifact, episode_ids)
+    progress(0.0, f"reading {len(sources)} episodes")
+    build = build_vn_dataset(
+        sources,
+        vn_params,
+        out_dir,
+        name=params["name"],
+        task=params["task"],
+        dataset_id=dataset_id,
+        job_id=job_id,
+        progress=progress,
+        skipped=gone,
+        selection=str(params.get("selection", "vn")),
+        subtasks=subtasks,
+        markers=markers,
+        rewards=rewards,
+    )
+    return build, sources
 
+
+def run_vn_job(ctx: JobContext) -> JobOutcome:
+    """Build the job's dataset; see the module docstring. Raises what the build raises."""
+    params = ctx.params
+    dataset_id = dataset_id_for(ctx.job_id)
     root = ctx.settings.artifacts_dir / DATASETS_SUBDIR
     staging = staging_dir(root, dataset_id, ctx.attempt)
     try:
-        build = build_vn_dataset(
-            sources,
-            vn_params,
+        build, _sources = build_dataset(
+            ctx.sessions,
+            ctx.settings.storage_dir,
+            params,
             staging,
-            name=params["name"],
-            task=params["task"],
             dataset_id=dataset_id,
             job_id=ctx.job_id,
             progress=ctx.report,
-            skipped=gone,
-            selection=str(params.get("selection", "vn")),
-            subtasks=subtasks,
-            markers=markers,
-            rewards=rewards,
         )
         # Before the final transaction, so the job row is locked only for the rename.
         make_durable(staging)

@@ -23,15 +23,17 @@ commanded target positions and quaternions, gripper commands), ``timestamp`` [s]
 ``frame_index``, ``episode_index``, ``index``, ``task_index``; and the factory's extras:
 ``next.reward`` (the shaped per-frame reward, NaN where an episode has no track; only with a
 reward artifact), ``intervention`` (bool, True while a supervisor drove) and
-``subtask_index``. Video features (``observation.images.*``) are added by passing
-``videos``; their files lie under ``video_path``.
+``subtask_index``. With ``videos`` (`workers.export.videos`), each camera is rendered from
+the recorded states at the dataset's rate into ``videos/observation.images.{camera}/…mp4``,
+declared as a ``video`` feature, and meta/episodes gains each episode's
+``videos/{key}/chunk_index``, ``file_index``, ``from_timestamp`` and ``to_timestamp``.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,11 +44,19 @@ import pyarrow.parquet as pq
 
 from workers.datasets.stats import column_stats
 from workers.datasets.training_view import TrainingFrames, load_training_frames
+from workers.export.videos import (
+    VIDEO_FILE_SIZE_MB,
+    VIDEO_PATH,
+    DatasetVideos,
+    WrittenVideos,
+    write_dataset_videos,
+)
 
 __all__ = [
     "CODEBASE_VERSION",
     "DATA_PATH",
     "EPISODES_PATH",
+    "DatasetVideos",
     "LeRobotExport",
     "write_lerobot_dataset",
 ]
@@ -55,14 +65,12 @@ __all__ = [
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000
 DATA_FILE_SIZE_MB = 100
-VIDEO_FILE_SIZE_MB = 200
 INFO_PATH = "meta/info.json"
 STATS_PATH = "meta/stats.json"
 TASKS_PATH = "meta/tasks.parquet"
 CHUNK_FILE_PATTERN = "chunk-{chunk_index:03d}/file-{file_index:03d}"
 EPISODES_PATH = "meta/episodes/" + CHUNK_FILE_PATTERN + ".parquet"
 DATA_PATH = "data/" + CHUNK_FILE_PATTERN + ".parquet"
-VIDEO_PATH = "videos/{video_key}/" + CHUNK_FILE_PATTERN + ".mp4"
 
 # (feature, its source columns in frames.parquet order); a missing column is left out.
 STATE_COLUMNS = (
@@ -86,6 +94,7 @@ class LeRobotExport:
     fps: int
     features: dict[str, dict[str, Any]]
     data_files: list[str]
+    video_files: list[str]
 
 
 def _dimension_names(column: str, width: int, frames: TrainingFrames) -> list[str]:
@@ -248,7 +257,8 @@ def write_lerobot_dataset(
     tutor_ids: Mapping[str, int | None] | None = None,
     episode_ids: Sequence[str] | None = None,
     robot_type: str | None = None,
-    videos: Mapping[str, dict[str, Any]] | None = None,
+    videos: DatasetVideos | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> LeRobotExport:
     """Write the dataset folder ``dataset_dir`` in LeRobot's v3.0 layout into ``out_dir``
     (created; it must not hold an export already).
@@ -256,12 +266,12 @@ def write_lerobot_dataset(
     tutor_ids: each episode's tutor (by episode id), stored as the episode's ``tutor_id``.
     episode_ids: only these episodes of the dataset, in the dataset's order (None: all).
     robot_type: info.json's ``robot_type``.
-    videos: video features to declare (``observation.images.<camera>`` -> feature entry);
-        their files are written beside, by the render job.
+    videos: the cameras to render and each episode's recorded file (None: no videos).
+    progress: ``progress(done, total)`` while the videos render, in dataset frames.
 
     Raises ValueError for a dataset LeRobot cannot hold (a rate that is not a whole number
-    of frames per second, an episode filter that matches nothing) and what
-    `load_training_frames` raises.
+    of frames per second, an episode filter that matches nothing), videos that cannot be
+    rendered (`write_dataset_videos`) and what `load_training_frames` raises.
     """
     frames = load_training_frames(dataset_dir)
     fps = _fps(frames)
@@ -298,6 +308,11 @@ def write_lerobot_dataset(
         pq.write_table(table, out_dir / relative)
         data_files.append(relative)
 
+    written = (
+        WrittenVideos({}, [{} for _ in keep], [])
+        if videos is None
+        else write_dataset_videos(out_dir, frames, keep, videos, fps, progress)
+    )
     modes = frames.episode_modes
     episode_rows = []
     for new, old in enumerate(keep):
@@ -319,6 +334,7 @@ def write_lerobot_dataset(
                 "mode": modes[old] if modes is not None else "teleop",
                 "tutor_id": None if tutor_ids is None else tutor_ids.get(episode_id),
                 "R": R,
+                **written.episode_columns[new],
             }
         )
     schema = pa.schema(
@@ -336,6 +352,10 @@ def write_lerobot_dataset(
             ("mode", pa.string()),
             ("tutor_id", pa.int64()),
             ("R", pa.float64()),
+            *(
+                (name, pa.float64() if name.endswith("timestamp") else pa.int64())
+                for name in written.episode_columns[0]
+            ),
         ]
     )
     episodes_path = out_dir / EPISODES_PATH.format(chunk_index=0, file_index=0)
@@ -343,7 +363,7 @@ def write_lerobot_dataset(
     pq.write_table(pa.Table.from_pylist(episode_rows, schema=schema), episodes_path)
     _write_tasks(out_dir / TASKS_PATH, frames.tasks)
 
-    all_features = {**features, **dict(videos or {})}
+    all_features = {**features, **written.features}
     stats = _stats(columns, features)
     (out_dir / STATS_PATH).write_text(json.dumps(stats, indent=1, allow_nan=False) + "\n")
     info = {
@@ -358,7 +378,7 @@ def write_lerobot_dataset(
         "fps": fps,
         "splits": {"train": f"0:{len(keep)}"},
         "data_path": DATA_PATH,
-        "video_path": VIDEO_PATH if videos else None,
+        "video_path": VIDEO_PATH if written.features else None,
         "features": all_features,
         "dfactory": {
             "dataset_id": frames.manifest.get("dataset_id"),
@@ -367,4 +387,6 @@ def write_lerobot_dataset(
         },
     }
     (out_dir / INFO_PATH).write_text(json.dumps(info, indent=1, allow_nan=False) + "\n")
-    return LeRobotExport(out_dir, len(keep), int(rows.size), fps, all_features, data_files)
+    return LeRobotExport(
+        out_dir, len(keep), int(rows.size), fps, all_features, data_files, written.files
+    )

@@ -55,7 +55,6 @@ Typical use::
     frames = selection.indices                         # source frames, one per output frame
 """
 
-from workers.vn.bench import benchmark_pure_vn
 from workers.vn.measure import (
     SpeedVarianceComparison,
     median_perceived_speed,
@@ -80,7 +79,6 @@ __all__ = [
     "TaskSpeedStats",
     "VNInputError",
     "VNParams",
-    "benchmark_pure_vn",
     "characteristic_speed",
     "gripper_event_times",
     "median_perceived_speed",

@@ -170,3 +170,28 @@ def test_a_robot_whose_reset_failed_is_not_reset_again_and_again(
     finally:
         consumer.stop()
     assert redis_client.xlen(bus.control_stream(rid)) == 0
+
+
+@pytest.mark.parametrize("duration_s", [0.0, 2.5], ids=["no frame", "frames"])
+def test_an_episode_recovered_without_its_start_registered_is_ended_not_recording(
+    session_factory: sessionmaker[Session], settings: Settings, duration_s: float
+) -> None:
+    """The shard died before its start event was read, or before a frame reached the file."""
+    from backend.episodes.ingest import apply_event
+
+    body = {
+        "episode_id": "empty-partial",
+        "file_path": "episodes/empty-partial.mcap",
+        "bytes": 0,
+        "sha256": "0" * 64,
+        "frame_count": int(duration_s * 10),
+        "duration_s": duration_s,
+        "metadata": {"robot": "s00-r000", "task": "pick_place"},
+    }
+    with session_factory() as db:
+        apply_event(db, settings.storage_dir, "episode_recovered", body)
+        db.commit()
+    episode = _episode(session_factory, "empty-partial")
+    assert episode is not None and episode.status == "recovered"
+    assert episode.ended_at is not None
+    assert (episode.ended_at - episode.started_at).total_seconds() == pytest.approx(duration_s)

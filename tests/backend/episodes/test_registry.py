@@ -15,8 +15,8 @@ import pytest
 from sqlalchemy.orm import Session
 
 from backend.config import Settings
-from backend.kit.redis import free_port
 from backend.queue import signals
+from kit.redis import free_port
 from tests.backend.teleop.tutor import Tutor
 from tests.factories import bearer, make_user, token_for
 from tests.services import ApiServer
@@ -29,9 +29,7 @@ def _api_process(settings: Settings, port: int) -> subprocess.Popen[bytes]:
         "DFACTORY_REDIS_URL": str(settings.redis_url),
         "DFACTORY_STORAGE_DIR": str(settings.storage_dir),
     }
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "backend.cli", "api", "--port", str(port)], env=env
-    )
+    proc = subprocess.Popen([sys.executable, "-m", "cli", "api", "--port", str(port)], env=env)
     deadline = time.monotonic() + 30
     while True:
         try:

@@ -1,15 +1,20 @@
 """The labeling queue: oldest first below target, never one's own episode or a repeat;
-labelers asking at once are spread over episodes; comparisons stay within one task."""
+labelers asking at once are spread over episodes; comparisons stay within one task; an
+episode without frames is never offered."""
 
 from __future__ import annotations
 
 import datetime as dt
 import itertools
+import uuid
 
 import httpx
 from sqlalchemy.orm import Session
 
+from backend.config import Settings
+from backend.episodes.ingest import apply
 from backend.episodes.service import soft_delete
+from sim_fleet import contract
 from tests.backend.labeling.conftest import Crew
 from tests.factories import bearer, make_episode, make_user, token_for
 from tests.services import ApiServer
@@ -206,3 +211,37 @@ def test_each_episode_is_compared_until_its_target(
     )
     assert _next(http, crew.admin.headers, "comparison").status_code == 404
     assert _entry(http, crew.admin.headers, "pick_place", "comparison")["backlog"] == 0
+
+
+def test_an_episode_recovered_without_frames_is_never_offered(
+    api: ApiServer, http: httpx.Client, db: Session, settings: Settings, crew: Crew
+) -> None:
+    # A shard that died before its episode's first frame: the partial file holds nothing.
+    frameless = uuid.uuid4().hex
+    recovered = contract.EpisodeRecovered(
+        episode_id=frameless,
+        file_path=f"episodes/{frameless}.mcap",
+        bytes=0,
+        sha256="",
+        frame_count=0,
+        duration_s=0.0,
+        metadata={"robot": "s00-r001", "task": "pick_place"},
+    )
+    apply(db, settings.storage_dir, recovered)
+    db.commit()
+    with_frames = {make_episode(db, status="recovered", outcome=None).id, make_episode(db).id}
+    me = crew.labeler.headers
+    for kind in ("quality", "mcq", "thumbs", "markers", "comparison"):
+        entry = _entry(http, me, "pick_place", kind)
+        assert (entry["episodes"], entry["backlog"]) == (2, 2), (kind, entry)
+    given = []
+    while (res := _next(http, me, "quality")).status_code == 200:
+        given.append(episode := res.json()["episode_id"])
+        posted = http.post(
+            f"/api/episodes/{episode}/labels/quality", headers=me, json={"quality": "good"}
+        )
+        assert posted.status_code == 201 and len(given) <= 2
+    assert set(given) == with_frames
+    assert res.json()["error"]["code"] == "nothing_to_label"
+    pair = _next(http, me, "comparison").json()
+    assert {pair["left_episode_id"], pair["right_episode_id"]} == with_frames

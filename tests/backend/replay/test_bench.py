@@ -13,7 +13,7 @@ def test_bench_replay_opens_the_recorded_episode_from_every_viewer() -> None:
         [
             sys.executable,
             "-m",
-            "backend.cli",
+            "cli",
             "bench",
             "replay",
             "--viewers",

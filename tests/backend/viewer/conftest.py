@@ -8,7 +8,7 @@ import pytest
 import redis
 
 from backend.config import Settings
-from tests.backend.viewer.process import viewer_process
+from tests.viewer.process import viewer_process
 
 
 @pytest.fixture()

@@ -10,8 +10,8 @@ from typing import Any
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
-from backend.viewer import wire
 from tests.factories import bearer
+from viewer import wire
 
 
 class ViewerHand:

@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session
 from backend.config import Settings
 from backend.fleet.service import get_task_by_name
 from backend.policies.models import Policy
-from backend.supervision.bench import register_baseline
+from bots.takeover_bench import register_baseline
 from sim_fleet import bus
 from sim_fleet.episode_reader import read_episode
 from sim_fleet.pilot import deployments
@@ -49,7 +49,7 @@ def start_pilot(settings: Settings) -> Iterator[Callable[[], subprocess.Popen[by
     }
 
     def start() -> subprocess.Popen[bytes]:
-        proc = subprocess.Popen([sys.executable, "-m", "backend.cli", "pilot"], env=env)
+        proc = subprocess.Popen([sys.executable, "-m", "cli", "pilot"], env=env)
         started.append(proc)
         return proc
 

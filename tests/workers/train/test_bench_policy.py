@@ -6,7 +6,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from workers.train.bench import run_policy_bench
+from bots.policy_bench import run_policy_bench
 
 
 def test_the_policy_bench_reports_throughput_and_latency_per_head() -> None:
@@ -22,7 +22,7 @@ def test_the_policy_bench_reports_throughput_and_latency_per_head() -> None:
 
 def test_bad_options_are_refused_before_any_work() -> None:
     run = subprocess.run(
-        [sys.executable, "-m", "backend.cli", "bench", "policy", "--robots", "0"],
+        [sys.executable, "-m", "cli", "bench", "policy", "--robots", "0"],
         capture_output=True,
         text=True,
         timeout=120,
