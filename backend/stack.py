@@ -171,7 +171,9 @@ def fleet_layout(settings: Settings) -> list[int]:
     ``fleet_size`` robots in the shards this machine holds in real time (printed)."""
     if {"fleet_robots", "fleet_shards"} & settings.model_fields_set:
         layout = [settings.fleet_robots] * settings.fleet_shards
-        print(f"fleet      {sum(layout)} robots in {len(layout)} shard(s) (as configured)")
+        print(
+            f"fleet      {sum(layout)} robots in {len(layout)} shard(s) (as configured)", flush=True
+        )
         return layout
     from sim_fleet.bench import machine_probe_us
     from sim_fleet.capacity import plan_fleet

@@ -13,7 +13,7 @@ from __future__ import annotations
 import datetime as dt
 import time
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -176,10 +176,12 @@ def record_demonstrations(
     *,
     seed: int = 0,
     started_before: dt.datetime | None = None,
+    style_for: Callable[[int, int], OperatorStyle] | None = None,
 ) -> list[Demonstration]:
     """``count`` episodes, tasks and tutors taken round robin, each by a bot of its own
-    sampled style. They start one minute apart, the last a minute before
-    ``started_before`` (default: now), so the oldest is labeled first.
+    sampled style (``style_for(index, style seed)`` picks another). They start one minute
+    apart, the last a minute before ``started_before`` (default: now), so the oldest is
+    labeled first.
 
     Raises:
         ValueError: no tasks or no tutors.
@@ -197,7 +199,7 @@ def record_demonstrations(
                 storage_dir,
                 uuid.uuid4().hex,
                 tasks[k % len(tasks)],
-                sample_style(style_seed),
+                style_for(k, style_seed) if style_for else sample_style(style_seed),
                 seed=style_seed,
                 tutor_id=tutor_ids[k % len(tutor_ids)],
                 started_at=end - dt.timedelta(minutes=count - k),

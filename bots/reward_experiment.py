@@ -21,9 +21,8 @@ seeds:
 from __future__ import annotations
 
 import asyncio
-import datetime as dt
+import math
 import time
-import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -36,14 +35,13 @@ import redis
 from bots import accounts
 from bots.bench import PrivateStack
 from bots.demonstrations import (
-    FRAME_HZ,
     Demonstration,
     announce,
-    record_demonstration,
+    record_demonstrations,
     wait_until_registered,
 )
 from bots.labeler_runner import run_labelers, summarize_labelers
-from bots.style import clumsy_style, sample_style
+from bots.style import OperatorStyle, clumsy_style, sample_style
 
 ARMS = ("bc", "awbc", "filter")
 # Labels per episode and kind: enough that the bots' noise averages out (as the reward test).
@@ -84,33 +82,29 @@ class RewardExperimentSettings:
             raise ValueError(f"clumsy_share must lie in [0, 1], got {self.clumsy_share}")
 
 
+def _is_clumsy(index: int, share: float) -> bool:
+    """Whether demonstration ``index`` is a clumsy one: ``share`` of them, spread evenly."""
+    return math.floor((index + 1) * share) > math.floor(index * share)
+
+
 def _record(
     storage: Path, settings: RewardExperimentSettings, tutor_ids: Sequence[int]
 ) -> tuple[list[Demonstration], set[str]]:
     """The demonstrations (clumsy ones spread evenly through the set) and the clumsy ids."""
-    from sim_fleet.world import World
+    share = settings.clumsy_share
 
-    world = World(1, control_hz=FRAME_HZ)
-    end = dt.datetime.now(dt.UTC)
-    clumsy_every = 1.0 / settings.clumsy_share if settings.clumsy_share > 0 else None
-    demos, clumsy = [], set()
-    for k in range(settings.episodes):
-        style_seed = settings.seed * 100_003 + k
-        is_clumsy = clumsy_every is not None and int(k % clumsy_every) == 0
-        style = clumsy_style(style_seed) if is_clumsy else sample_style(style_seed)
-        demo = record_demonstration(
-            world,
-            storage,
-            uuid.uuid4().hex,
-            settings.task,
-            style,
-            seed=style_seed,
-            tutor_id=tutor_ids[k % len(tutor_ids)],
-            started_at=end - dt.timedelta(minutes=settings.episodes - k),
-        )
-        demos.append(demo)
-        if is_clumsy:
-            clumsy.add(demo.episode_id)
+    def style_for(index: int, style_seed: int) -> OperatorStyle:
+        return clumsy_style(style_seed) if _is_clumsy(index, share) else sample_style(style_seed)
+
+    demos = record_demonstrations(
+        storage,
+        settings.episodes,
+        [settings.task],
+        tutor_ids,
+        seed=settings.seed,
+        style_for=style_for,
+    )
+    clumsy = {d.episode_id for k, d in enumerate(demos) if _is_clumsy(k, share)}
     return demos, clumsy
 
 
