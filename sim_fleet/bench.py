@@ -102,7 +102,9 @@ def _mujoco_us_per_robot_step(shard: Shard, rounds: int = 30) -> float:
     steps) of each of the shard's robots in turn, in their current state."""
     import mujoco
 
-    m, datas = shard.world.model, shard.world.datas
+    # Each robot's state copied out of the batch, stepped by plain calls one after another.
+    m = shard.world.model
+    datas = [shard.world.data(i) for i in range(shard.world.n_robots)]
     started = time.process_time()
     for _ in range(rounds):
         for d in datas:

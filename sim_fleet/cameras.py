@@ -15,10 +15,13 @@ from __future__ import annotations
 import io
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
+
+if TYPE_CHECKING:
+    from sim_fleet.world import World
 
 MAX_RATE_HZ = 30.0
 MIN_SIDE_PX, MAX_SIDE_PX = 16, 640
@@ -95,6 +98,7 @@ class CameraRig:
         self.requests: dict[int, CameraRequest] = {}
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         self._cursor = 0
+        self._scratch: mujoco.MjData | None = None  # a robot's state copied out to render
         self.frames_rendered = 0
         self.frames_deferred = 0
 
@@ -115,15 +119,17 @@ class CameraRig:
             self._renderers[key] = mujoco.Renderer(self.model, height, width)
         return self._renderers[key]
 
-    def render_due(self, datas: list[mujoco.MjData], recorders: dict[int, Any]) -> int:
+    def render_due(self, world: World, recorders: dict[int, Any]) -> int:
         """Render and record the frames due this tick, within the budget; returns how many.
 
         Args:
-            datas: every robot's MjData (robot index → data).
+            world: the shard's robots (robot index → its state, `World.data`).
             recorders: robot index → EpisodeRecorder for robots in an episode.
         """
         due = [
-            i for i, r in self.requests.items() if i in recorders and datas[i].time >= r.next_due_s
+            i
+            for i, r in self.requests.items()
+            if i in recorders and world.time_s(i) >= r.next_due_s
         ]
         if not due:
             return 0
@@ -135,7 +141,8 @@ class CameraRig:
                 self.frames_deferred += len(order) - position
                 self._cursor = robot  # the deferred robot goes first next tick
                 break
-            request, data = self.requests[robot], datas[robot]
+            request = self.requests[robot]
+            data = self._scratch = world.data(robot, self._scratch)
             renderer = self._renderer(request.width, request.height)
             for camera in request.cameras:
                 renderer.update_scene(data, camera=camera)

@@ -12,9 +12,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-# CPU per driven robot tick ÷ the probe's bare step: docs/benchmarks.md ("Per robot tick
-# against bare physics") measured 7.4–8.9 on a 100-robot shard.
-DRIVEN_TICK_RATIO = 8.5
+# CPU per driven robot tick (shard and recorder) ÷ the probe's bare step: docs/benchmarks.md
+# ("One batch for the physics, …") measured 6.5–7.6 on a 100-robot shard, 5.2–5.7 on 200.
+DRIVEN_TICK_RATIO = 7.5
 # The share of its core a shard is planned to fill: the rest absorbs late ticks and the
 # recorder's bursts.
 CORE_SHARE = 0.75

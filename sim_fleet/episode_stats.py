@@ -18,6 +18,7 @@ Intervals with dt <= 0 (a repeated timestamp) carry no time and count as still.
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -129,29 +130,45 @@ class MotionTrace:
     """The frame times, end-effector positions and gripper openings of an episode as it is
     recorded, so its `EpisodeStats` need not be read back from the file.
 
-    Rows live in one growing (capacity, 9) float64 buffer: t_s, ee_pos (2×3), gripper (2).
+    Rows are 9 float64 values, t_s, ee_pos (2×3), gripper (2), kept flat in one growing
+    ``array("d")``: appending a row's bytes to it costs a fraction of writing a numpy row.
     """
 
-    def __init__(self, capacity: int = 1024) -> None:
-        self._rows = np.empty((max(capacity, 1), 9))
-        self._n = 0
+    ROW_BYTES = 9 * 8
+
+    def __init__(self) -> None:
+        self._values = array("d")
 
     def __len__(self) -> int:
-        return self._n
+        return len(self._values) // 9
 
     def append(self, t_s: float, ee_pos: np.ndarray, gripper: np.ndarray) -> None:
         """Add one frame: ee_pos (2, 3) in [m], gripper (2,) in [0, 1]."""
-        if self._n == self._rows.shape[0]:
-            grown = np.empty((2 * self._n, 9))
-            grown[: self._n] = self._rows
-            self._rows = grown
-        row = self._rows[self._n]
-        row[0] = t_s
-        row[1:7] = ee_pos.reshape(6)
-        row[7:9] = gripper
-        self._n += 1
+        ee = np.asarray(ee_pos, dtype=np.float64)
+        grip = np.asarray(gripper, dtype=np.float64)
+        if ee.size != 6 or grip.size != 2:
+            raise ValueError(
+                f"expected ee_pos (2, 3) and gripper (2,); got {ee.shape} {grip.shape}"
+            )
+        self._values.append(t_s)
+        self._values.frombytes(ee.tobytes())
+        self._values.frombytes(grip.tobytes())
+
+    @staticmethod
+    def batch_rows(t_s: np.ndarray, ee_pos: np.ndarray, gripper: np.ndarray) -> bytes:
+        """The rows of n frames for `append_row`, ``ROW_BYTES`` each (9 native float64):
+        t_s (n,) in [s], ee_pos (n, 2, 3) in [m], gripper (n, 2) in [0, 1]."""
+        rows = np.empty((t_s.shape[0], 9))
+        rows[:, 0] = t_s
+        rows[:, 1:7] = ee_pos.reshape(-1, 6)
+        rows[:, 7:9] = gripper
+        return rows.tobytes()
+
+    def append_row(self, row: bytes) -> None:
+        """Add one frame given as a row of `batch_rows`; the same as `append`."""
+        self._values.frombytes(row)
 
     def summary(self) -> EpisodeStats:
         """`summarize_motion` of the frames appended so far."""
-        rows = self._rows[: self._n]
+        rows = np.frombuffer(self._values, dtype=np.float64).reshape(-1, 9).copy()
         return summarize_motion(rows[:, 0], rows[:, 1:7].reshape(-1, 2, 3), rows[:, 7:9])

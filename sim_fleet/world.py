@@ -1,9 +1,12 @@
 """K simulated Sonny robots sharing one MjModel, stepped together at the control rate.
 
-`World` owns the model, one MjData per robot and the batched `FleetController`. A control tick
-(`step`) runs IK for every arm in one batch, writes the servo commands and advances each robot
-by one control period of physics substeps. Between ticks each MjData is kept with its position
-stage computed (`mj_step1`), so poses and Jacobians read at a tick boundary match `qpos`.
+`World` owns the model, the robots' physics in one `mujoco.batch.Batch` (one MjData per robot,
+stepped in C: a group of robots is one call, with no Python per robot) and the batched
+`FleetController`. A control tick (`step`) runs IK for every arm in one batch, writes the servo
+commands and advances each robot by one control period of physics substeps. Between ticks each
+robot is kept with its position and velocity stages computed (as `mj_step1` leaves them), so
+poses and Jacobians read at a tick boundary match `qpos`; the batch hands them over as
+(K, ...) arrays.
 A robot the caller leaves resting for a tick (``step_in_groups(..., resting=…)``) holds its
 state exactly, its physics not advanced; only its clock moves on by the control period.
 
@@ -14,13 +17,13 @@ Commands from outside go through `apply_command`, which validates them first (se
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Iterator, Mapping, Sequence
 from collections.abc import Set as AbstractSet
 from typing import Any
 
 import mujoco
 import numpy as np
+from mujoco import batch as mj_batch
 
 from sim_fleet.frames import ARMS, FrameBatch, RobotFrame
 from sim_fleet.robot import ik, model, workcell
@@ -29,19 +32,6 @@ from sim_fleet.robot.controller import ControllerConfig, FleetController
 from sim_fleet.tasks import Task, get_task
 
 _UP = np.array([1.0, 0.0, 0.0, 0.0])
-# The arrays of a state message (docs/protocol.md), in the order `World.state_rows` gives them.
-STATE_ARRAYS = (
-    "ee_pos",
-    "ee_quat",
-    "target_pos",
-    "target_quat",
-    "gripper",
-    "qpos",
-    "qvel",
-    "object_pos",
-    "object_quat",
-    "clamped",
-)
 
 
 def _arm_index(arm: int | str) -> int:
@@ -52,21 +42,6 @@ def _arm_index(arm: int | str) -> int:
     if arm not in (0, 1):
         raise ValueError(f"arm index must be 0 (left) or 1 (right), got {arm}")
     return arm
-
-
-class _RobotViews:
-    """The per-tick reads of one MjData, made once: ``span`` is one read-only float64 view
-    over the part of its buffer from ``qpos`` to the grasp sites' ``site_xmat``, so that a
-    robot's whole state is copied into the batch with one array copy (`World._read_robot`)."""
-
-    def __init__(self, d: mujoco.MjData, span_len: int) -> None:
-        self.data = d
-        self.ctrl = d.ctrl
-        # MjData keeps its fixed-size arrays in one buffer; the span reaches from qpos into
-        # the arrays after it (`World._index_data` checks the layout).
-        self.span = np.lib.stride_tricks.as_strided(
-            d.qpos, shape=(span_len,), strides=(d.qpos.itemsize,), writeable=False
-        )
 
 
 class World:
@@ -80,7 +55,6 @@ class World:
 
     Attributes:
         model: the shared MjModel.
-        datas: one MjData per robot.
         controller: the batched control state.
         joint_names: names of the robot joints in RobotFrame.qpos order.
         object_names: names of the graspable objects in RobotFrame.object_pos order.
@@ -108,30 +82,21 @@ class World:
         self.n_robots = n_robots
         self.control_hz = control_hz
         self.model = model.build_model(timestep_s)
-        self.datas = [mujoco.MjData(self.model) for _ in range(n_robots)]
+        # Every robot's physics in one C batch: a step of many robots is one call, with no
+        # Python per robot, and the fields a tick reads come back as (K, ...) arrays. The
+        # model puts resting bodies to sleep, which a persistent batch (one MjData per
+        # robot, kept between calls) supports.
+        self._batch = mj_batch.Batch(self.model, n_robots, nthread=1, persistent=True)
         self.controller = FleetController(n_robots, self.config)
         self.joint_names = model.joint_names()
         self.object_names = workcell.OBJECT_NAMES
         self.camera_names = model.CAMERA_NAMES
         self.tasks: list[Task | None] = [None] * n_robots
         self._index_model()
-        self._index_data()
-        k, m = n_robots, self.model
-        # Batch copies of every robot's state, refreshed after each tick: row i of `_span` is
-        # robot i's span (see `_RobotViews`), and the state arrays are views into it.
-        self._time = np.zeros(k)
-        self._span = np.zeros((k, self._span_len))
-        self._qpos = self._span_field("qpos", 0, (m.nq,))
-        self._qvel = self._span_field("qvel", 0, (self._n_robot_q,))
-        self._ee_pos = self._span_field("site_xpos", 3 * self._site_slice.start, (2, 3))
-        self._ee_mat = self._span_field("site_xmat", 9 * self._site_slice.start, (2, 9))
-        self._xaxis = self._span_field("xaxis", 0, (self._n_robot_q, 3))
-        self._xanchor = self._span_field("xanchor", 0, (self._n_robot_q, 3))
-        self._ee_quat = np.tile(_UP, (k, 2, 1))
-        self._gripper_open = np.ones((k, 2))
-        self._ctrl = np.zeros((k, m.nu))
-        self._views = [_RobotViews(d, self._span_len) for d in self.datas]
-        self._ctrl_rows = list(self._ctrl)  # row views, made once
+        self._bind_fields()
+        # Robots whose last step MuJoCo refused (`mj_batch.SimulationError`): their state is
+        # what it was before that step, and `finite` reports them as unsound.
+        self._failed = np.zeros(n_robots, dtype=bool)
         for i in range(n_robots):
             self.reset(i)
 
@@ -161,6 +126,12 @@ class World:
         if self._site_ids[1] != self._site_ids[0] + 1:
             raise RuntimeError("the grasp sites must be consecutive, left then right")
         self._site_slice = slice(int(self._site_ids[0]), int(self._site_ids[0]) + 2)
+        # A grasp site's orientation is its hand's times the site's fixed offset, q ⊗ s: as a
+        # linear map of q, one (4, 4) matrix per arm, whose row k is e_k ⊗ s.
+        self._site_body = m.site_bodyid[self._site_ids].copy()
+        self._site_offset = np.stack(
+            [ik.quat_multiply(np.eye(4), m.site_quat[site]) for site in self._site_ids]
+        )
         obj_joints = [m.joint(name).id for name in self.object_names]
         first = m.jnt_qposadr[obj_joints[0]]
         if not np.array_equal(
@@ -175,39 +146,25 @@ class World:
             name: m.jnt_dofadr[j] for name, j in zip(self.object_names, obj_joints, strict=True)
         }
 
-    def _index_data(self) -> None:
-        """Where the arrays a tick reads lie in an MjData's buffer, in float64 from qpos."""
-        sites_end = self._site_slice.stop
-        reads = {  # array → float64 entries read from its start
-            "qpos": self.model.nq,
-            "qvel": self._n_robot_q,
-            "xanchor": 3 * self._n_robot_q,
-            "xaxis": 3 * self._n_robot_q,
-            "site_xpos": 3 * sites_end,
-            "site_xmat": 9 * sites_end,
-        }
-        layouts = {
-            tuple(getattr(d, name).ctypes.data - d.qpos.ctypes.data for name in reads)
-            for d in self.datas
-        }
-        offsets = layouts.pop()
-        if layouts or any(o < 0 or o % 8 for o in offsets):
-            raise RuntimeError("MjData arrays are not laid out in one buffer after qpos")
-        self._span_offsets = {name: o // 8 for name, o in zip(reads, offsets, strict=True)}
-        self._span_len = max(self._span_offsets[name] + size for name, size in reads.items())
+    def _bind_fields(self) -> None:
+        """The batch arrays a tick reads and writes, (K, ...) each, bound once.
 
-    def _span_field(self, name: str, start: int, shape: tuple[int, ...]) -> np.ndarray:
-        """A (K, *shape) view into `_span` of MjData array ``name`` from its entry ``start``
-        (C order within a row)."""
-        span, size = self._span, np.dtype(np.float64).itemsize
-        inner = [size * math.prod(shape[j + 1 :]) for j in range(len(shape))]
-        return np.ndarray(
-            (span.shape[0], *shape),
-            dtype=np.float64,
-            buffer=span,
-            offset=(self._span_offsets[name] + start) * size,
-            strides=(span.strides[0], *inner),
-        )
+        State fields (time, qpos, qvel, ctrl) are live views of the robots' state: a write
+        is the robot's state at its next step. The others are read-only copies the batch
+        refreshes for the robots of each call, at the state the call leaves (the position
+        and velocity stages, as `mj_step1` computes them)."""
+        b, n = self._batch, self._n_robot_q
+        self._time = b.bind("time")
+        self._qpos = b.bind("qpos")
+        self._qvel_all = b.bind("qvel")
+        self._qvel = self._qvel_all[:, :n]
+        self._ctrl = b.bind("ctrl")
+        self._xaxis = b.bind("xaxis")[:, :n]
+        self._xanchor = b.bind("xanchor")[:, :n]
+        self._ee_pos = b.bind("site_xpos")[:, self._site_slice]
+        self._xquat = b.bind("xquat")
+        self._ee_quat = np.tile(_UP, (self.n_robots, 2, 1))
+        self._gripper_open = np.ones((self.n_robots, 2))
 
     # ------------------------------------------------------------------ reset and scene
 
@@ -228,33 +185,36 @@ class World:
         Raises:
             UnknownTaskError: when `task` names no registered task.
         """
-        m, d = self.model, self.datas[i]
         resolved = get_task(task) if isinstance(task, str) else task
         self.tasks[i] = resolved
-        mujoco.mj_resetData(m, d)
+        ids = np.array([i], dtype=np.int32)
+        # The model's defaults, then the pose written into the state and computed once.
+        self._batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE.value)
+        self._failed[i] = False
         home = model.home_arm_qpos()
-        d.qpos[self._arm_qadr] = home
-        d.qpos[self._finger_qadr] = model.FINGER_TRAVEL_M
+        qpos = self._qpos[i]
+        qpos[self._arm_qadr] = home
+        qpos[self._finger_qadr] = model.FINGER_TRAVEL_M
         placements = resolved.layout(np.random.default_rng(seed)) if resolved else {}
         for index, name in enumerate(self.object_names):
             if name in placements:
                 pos, quat = placements[name]
             else:
                 pos, quat = workcell.parking_position(index), _UP
-            self._write_object_pose(d, name, pos, quat)
+            self._write_object_pose(i, name, pos, quat)
         self._ctrl[i, self._arm_act] = home
         self._ctrl[i, self._gripper_act] = self._gripper_ctrl(np.ones(2))
-        d.ctrl[:] = self._ctrl[i]
-        mujoco.mj_forward(m, d)
-        self._refresh_robot(i)
+        self._forward(ids, mujoco.mjtStage.mjSTAGE_ACC.value)
+        self._finish_rows([i])
         self.controller.reset_robot(i, home, self._ee_pos[i], self._ee_quat[i], np.ones(2))
         return self.frame(i)
 
-    def _write_object_pose(self, d: mujoco.MjData, name: str, pos: Any, quat: Any) -> None:
+    def _write_object_pose(self, i: int, name: str, pos: Any, quat: Any) -> None:
         adr, dadr = self._obj_qadr[name], self._obj_dadr[name]
-        d.qpos[adr : adr + 3] = pos
-        d.qpos[adr + 3 : adr + 7] = np.asarray(quat, dtype=float) / np.linalg.norm(quat)
-        d.qvel[dadr : dadr + 6] = 0.0
+        qpos = self._qpos[i]
+        qpos[adr : adr + 3] = pos
+        qpos[adr + 3 : adr + 7] = np.asarray(quat, dtype=float) / np.linalg.norm(quat)
+        self._qvel_all[i, dadr : dadr + 6] = 0.0
 
     def place_object(
         self, i: int, name: str, pos: np.ndarray, quat: np.ndarray | None = None
@@ -274,11 +234,10 @@ class World:
             raise ValueError(
                 f"unknown object {name!r}; valid objects are {list(self.object_names)}"
             )
-        d = self.datas[i]
-        self._write_object_pose(d, name, pos, _UP if quat is None else quat)
+        self._write_object_pose(i, name, pos, _UP if quat is None else quat)
         # Refresh the position stage so the next tick starts from the new pose.
-        mujoco.mj_step1(self.model, d)
-        self._refresh_robot(i)
+        self._forward(np.array([i], dtype=np.int32), mujoco.mjtStage.mjSTAGE_VEL.value)
+        self._finish_rows([i])
 
     # ------------------------------------------------------------------ commands
 
@@ -296,7 +255,7 @@ class World:
             checked = validate_command(command)  # returns at once if parse_command made it
         else:
             checked = parse_command(command)
-        self.controller.apply(i, checked, self.datas[i].time)
+        self.controller.apply(i, checked, float(self._time[i]))
 
     def set_pose_target(
         self, i: int, arm: int | str, pos: np.ndarray, quat: np.ndarray | None = None
@@ -334,43 +293,58 @@ class World:
     ) -> Iterator[Sequence[int]]:
         """`step`, yielding each group of robots as soon as its physics is done.
 
-        IK runs for every robot first; then each group (together they must cover every
+        IK runs for every robot that steps first; then each group (together they must cover every
         robot once) is stepped and read, and yielded, so a caller can publish those robots'
         states while the next group steps. After the last group the World is where `step`
         leaves it.
 
         The robots in ``resting`` (robot indexes; each still in one group) are not stepped:
         their physics state, and so their frame, stays exactly as it was, and only their
-        time advances by the control period. Resting suits a robot that holds still with
-        nobody driving it; the next tick it is not resting it steps on from that state.
+        time advances by the control period, and their IK does not run. Resting suits a
+        robot that holds still with nobody driving it; the next tick it is not resting it
+        steps on from that state.
         """
+        period_s = self.substeps * self.model.opt.timestep
+        stepped = np.ones(self.n_robots, dtype=bool)
+        if resting:
+            stepped[list(resting)] = False
+        # IK for the robots that step: a resting robot's command is not used this tick.
+        rows = None if not resting else np.flatnonzero(stepped)
+        pick: slice | np.ndarray = slice(None) if rows is None else rows
+        ee_pos, ee_quat = self._ee_pos[pick], self._ee_quat[pick]
         # Arm joints are hinges: the Jacobian follows from their axes and anchors.
         jac = ik.hinge_jacobian(
-            self._xaxis[:, self._arm_jnt], self._xanchor[:, self._arm_jnt], self._ee_pos
+            self._xaxis[pick][:, self._arm_jnt], self._xanchor[pick][:, self._arm_jnt], ee_pos
         )
-        q_meas = self._qpos[:, self._arm_qadr]
-        q_cmd = self.controller.update(self._time, q_meas, self._ee_pos, self._ee_quat, jac)
+        q_meas = self._qpos[pick][:, self._arm_qadr]
+        q_cmd = self.controller.update(self._time[pick], q_meas, ee_pos, ee_quat, jac, rows)
         self._ctrl[:, self._arm_act] = q_cmd
         self._ctrl[:, self._gripper_act] = self._gripper_ctrl(self.controller.gripper_cmd)
-        m, substeps = self.model, self.substeps
-        period_s = substeps * m.opt.timestep
-        views, ctrl_rows, times, spans = self._views, self._ctrl_rows, self._time, self._span
         for group in groups:
-            for i in group:
-                v = views[i]
-                d = v.data
-                if i in resting:
-                    d.time += period_s
-                    times[i] = d.time
-                    continue
-                v.ctrl[:] = ctrl_rows[i]
-                for _ in range(substeps):
-                    mujoco.mj_step2(m, d)
-                    mujoco.mj_step1(m, d)
-                times[i] = d.time  # `_read_robot`, inlined: this loop is the fleet's hot path
-                spans[i] = v.span
-            self._finish_rows(list(group))
+            ids = np.sort(np.asarray(group, dtype=np.int32))
+            moving = ids[stepped[ids]]
+            if len(moving) < len(ids):
+                self._time[ids[~stepped[ids]]] += period_s
+            if len(moving):
+                self._step(moving)
+            self._finish_rows(ids)
             yield group
+
+    def _step(self, rows: np.ndarray) -> None:
+        """One control period of physics for the robots ``rows`` (sorted int32 indexes), in
+        one batch call that leaves their position and velocity stages computed."""
+        try:
+            self._batch.step(rows, self.substeps, mujoco.mjtStage.mjSTAGE_VEL.value)
+        except mj_batch.SimulationError as exc:
+            # The other robots stepped on; these kept their state (see `finite`).
+            self._failed[exc.ids] = True
+
+    def _forward(self, rows: np.ndarray, stage: int) -> None:
+        """The forward stages up to ``stage`` at the current state of robots ``rows``."""
+        try:
+            self._batch.forward(rows, stage)
+        except mj_batch.SimulationError as exc:
+            self._failed[exc.ids] = True
 
     @staticmethod
     def _gripper_ctrl(opening: np.ndarray) -> np.ndarray:
@@ -378,28 +352,20 @@ class World:
         closed = model.GRIPPER_CTRL_CLOSED_M
         return closed + opening * (model.FINGER_TRAVEL_M - closed)
 
-    def _read_robot(self, i: int) -> None:
-        """Copy robot i's measured state and joint axes into the batch arrays."""
-        v = self._views[i]
-        self._time[i] = v.data.time
-        self._span[i] = v.span
-
-    def _refresh_robot(self, i: int) -> None:
-        """Robot i's batch entries after a change outside the tick (reset, teleport)."""
-        self._read_robot(i)
-        self._finish_rows([i])
-
     def _gripper_opening(self, qpos: np.ndarray) -> np.ndarray:
         """(n, 2) gripper openings in [0, 1] from (n, nq) joint positions."""
         fingers = qpos[:, self._finger_qadr]
         return np.clip(fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0)  # type: ignore[no-any-return]
 
-    def _finish_rows(self, rows: list[int]) -> None:
-        """The batch entries derived from the copied state of robots ``rows``: end-effector
+    def _finish_rows(self, rows: Sequence[int] | np.ndarray) -> None:
+        """The batch entries derived from the state of robots ``rows``: end-effector
         quaternions (w >= 0) and gripper openings, for the rows at once (per robot, the
         Python around each conversion would cost more than the conversion)."""
-        mats = self._ee_mat[rows]
-        self._ee_quat[rows] = ik.mat_to_quat(mats.reshape(len(rows), 2, 3, 3))
+        # (n, 2, 1, 4) hand quaternions times each arm's site offset (4, 4): (n, 2, 4).
+        hands = self._xquat[np.asarray(rows)[:, None], self._site_body]
+        quat = (hands[:, :, None, :] @ self._site_offset)[:, :, 0]
+        quat *= np.where(quat[..., :1] < 0.0, -1.0, 1.0)
+        self._ee_quat[rows] = quat
         self._gripper_open[rows] = self._gripper_opening(self._qpos[rows])
 
     # ------------------------------------------------------------------ state
@@ -445,32 +411,17 @@ class World:
             c.clamped[index],
         )
 
-    def state_rows(self, rows: Sequence[int]) -> tuple[list[float], list[tuple[np.ndarray, ...]]]:
-        """The state of the robots ``rows`` as a state message carries it: their times in
-        [s], and for each robot its arrays in `STATE_ARRAYS` order, flattened, float32
-        (``clamped`` bool). Each field is converted for all rows at once; a robot's arrays
-        are rows of those batches (contiguous, so orjson writes them directly)."""
-        index = np.asarray(rows, dtype=np.intp)
-        n, c, f32 = len(index), self.controller, np.float32
-        objects = self._qpos[index][:, self._obj_qslice].reshape(n, -1, 7)
-        fields = (
-            self._ee_pos[index].astype(f32).reshape(n, -1),
-            self._ee_quat[index].astype(f32).reshape(n, -1),
-            c.target_pos[index].astype(f32).reshape(n, -1),
-            c.target_quat[index].astype(f32).reshape(n, -1),
-            self._gripper_open[index].astype(f32),
-            self._qpos[index, : self._n_robot_q].astype(f32),
-            self._qvel[index].astype(f32),
-            objects[..., :3].astype(f32).reshape(n, -1),
-            objects[..., 3:].astype(f32).reshape(n, -1),
-            c.clamped[index],
-        )
-        return self._time[index].tolist(), list(zip(*(list(f) for f in fields), strict=True))
-
     def finite(self) -> np.ndarray:
-        """(K,) True for each robot whose joint positions are all finite (physics sound)."""
-        return np.isfinite(self._qpos).all(axis=1)  # type: ignore[no-any-return]
+        """(K,) True for each robot whose joint positions are all finite and whose last
+        step MuJoCo took (physics sound)."""
+        return np.isfinite(self._qpos).all(axis=1) & ~self._failed  # type: ignore[no-any-return]
+
+    def data(self, i: int, out: mujoco.MjData | None = None) -> mujoco.MjData:
+        """A copy of robot i's whole MjData as its last step or reset left it (positions,
+        contacts, sleep state, derived fields), to render or inspect; written into ``out``
+        when given (an MjData of `model`). Writes to it do not reach the robot."""
+        return self._batch.get_data(i, out)
 
     def time_s(self, i: int) -> float:
         """Robot i's time since its last reset in [s]."""
-        return float(self.datas[i].time)
+        return float(self._time[i])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -69,19 +70,30 @@ def any_database_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
     return _fresh_postgres_db(request.getfixturevalue("postgres_server_url"))
 
 
-@pytest.fixture()
-def database_url(tmp_path: Path) -> str:
-    """A migrated SQLite database with the built-in tasks (the migration tests cover PostgreSQL)."""
+@pytest.fixture(scope="session")
+def migrated_sqlite_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One migrated SQLite file with the built-in tasks, made once: each test gets a copy."""
     from backend.db import session_scope
     from backend.seed import seed_tasks
 
-    url = f"sqlite:///{tmp_path / 'test.db'}"
+    path = tmp_path_factory.mktemp("template") / "test.db"
+    url = f"sqlite:///{path}"
     migrate.upgrade(url)
     engine = make_engine(url)
     for session in session_scope(make_session_factory(engine)):
         seed_tasks(session)
+    # Closing the last connection checkpoints the WAL into the file: the copy is whole.
     engine.dispose()
-    return url
+    assert not path.with_name("test.db-wal").exists()
+    return path
+
+
+@pytest.fixture()
+def database_url(migrated_sqlite_template: Path, tmp_path: Path) -> str:
+    """A migrated SQLite database with the built-in tasks (the migration tests cover PostgreSQL)."""
+    path = tmp_path / "test.db"
+    shutil.copyfile(migrated_sqlite_template, path)
+    return f"sqlite:///{path}"
 
 
 @pytest.fixture()

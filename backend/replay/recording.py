@@ -222,7 +222,7 @@ def register_episode(db: Session, storage_dir: Path, episode: ScriptedEpisode) -
 def _render(renderer: mujoco.Renderer, world: World) -> bytes:
     """One head-camera JPEG, rendered as the fleet's cameras are (no shadows, reflections
     or skybox)."""
-    renderer.update_scene(world.datas[0], camera="head_cam")
+    renderer.update_scene(world.data(0), camera="head_cam")
     for flag in _OFF_FLAGS:
         renderer.scene.flags[flag] = False
     rgb: np.ndarray = renderer.render()

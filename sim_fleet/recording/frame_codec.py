@@ -5,9 +5,12 @@ The message layout is fixed once the joint and object names are known. The only 
 changes length from frame to frame is the timestamp (its fields are varints), so for each
 timestamp length there is one byte template with known offsets for the timestamp bytes, the
 doubles and the bools. Encoding is one numpy gather from the template, the timestamp and the
-frame's numbers; decoding groups messages by length, views them as a 2-D byte array and
-gathers the numbers back. The bytes are ordinary protobuf (explicitly written zeros are
-valid), readable by any decoder with the descriptors of ``proto_schemas``.
+frame's numbers. A batch of frames (``encode_batch``) is encoded per timestamp length into
+rows of a reused buffer whose constant bytes are written once: the doubles go in as 8-byte
+words, the timestamps' varints byte by byte. Decoding groups messages by length, views them
+as a 2-D byte array and gathers the numbers back. The bytes are ordinary protobuf
+(explicitly written zeros are valid), readable by any decoder with the descriptors of
+``proto_schemas``.
 
 Numbers are rounded to float32 before they are stored as doubles (7 significant digits:
 0.1 µm at 1 m, 1e-7 rad), far below simulation noise; zstd then drops the zeroed low mantissa
@@ -23,12 +26,48 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sim_fleet.frames import RobotFrame
+from sim_fleet.frames import FrameBatch, RobotFrame
 from sim_fleet.recording.channels import EE_FRAMES, TARGET_FRAMES, WORLD_FRAME
 
 _I64, _LEN = 1, 2  # protobuf wire types of doubles and of length-delimited fields
 # Timestamp body lengths to expect: two tags, 1-10 byte seconds, 1-5 byte nanos.
 _STAMP_LENGTHS = range(4, 18)
+
+
+# Varints of at most 5 bytes: the seconds and nanos of any int64 time in [ns] >= 0.
+_VARINT_LIMITS = np.array([1 << 7, 1 << 14, 1 << 21, 1 << 28], dtype=np.uint64)
+_VARINT_SHIFTS = np.array([0, 7, 14, 21, 28], dtype=np.uint64)
+
+
+def _stamp_varints(log_times_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The seconds and nanos varints of (n,) times in [ns], >= 0: (n, 2, 5) uint8 bytes
+    (zero-padded past each varint's end) and the (n,) lengths of each, in [bytes]."""
+    if log_times_ns.size and log_times_ns.min() < 0:
+        raise ValueError(f"log times must be >= 0 ns, got {int(log_times_ns.min())}")
+    values = np.stack(np.divmod(log_times_ns, 1_000_000_000), axis=1).astype(np.uint64)
+    lengths = 1 + np.searchsorted(_VARINT_LIMITS, values, side="right")  # (n, 2)
+    groups = ((values[..., None] >> _VARINT_SHIFTS) & 0x7F).astype(np.uint8)
+    # The continuation bit on every byte but the last.
+    groups |= (np.arange(5) < (lengths - 1)[..., None]).astype(np.uint8) << 7
+    return groups, lengths[:, 0], lengths[:, 1]
+
+
+class EncodedFrames(NamedTuple):
+    """Frames of a batch whose timestamps have one length, encoded.
+
+    Attributes:
+        rows: (G,) indexes of the frames in the batch.
+        messages: (G, W) uint8: each frame's ``/tf``, ``/joint_states`` and ``/arm_status``
+            messages, each behind its prefix, joined; rows of the codec's own buffer, valid
+            (and writable) until its next ``encode_batch``.
+        starts: where each message's prefix starts in a row, in [bytes].
+        sizes: the length of each message (without its prefix) in [bytes].
+    """
+
+    rows: np.ndarray
+    messages: np.ndarray
+    starts: tuple[int, ...]
+    sizes: tuple[int, ...]
 
 
 def _varint(value: int) -> bytes:
@@ -147,6 +186,37 @@ class _Layouts(NamedTuple):
     joined_template: np.ndarray
 
 
+class _BatchPlan(NamedTuple):
+    """How `FrameCodec.encode_batch` fills rows of prefixed messages whose seconds and
+    nanos varints have given lengths: the template (tags and prefixes included), the doubles
+    as 8-byte words grouped by their offset mod 8, the varint bytes."""
+
+    template: np.ndarray  # (W,) uint8
+    starts: tuple[int, ...]
+    sizes: tuple[int, ...]
+    columns: np.ndarray  # (n_doubles,) frame number of each double, in residue order
+    double_runs: tuple[tuple[int, np.ndarray, slice], ...]  # residue, word slots, of columns
+    sec_index: np.ndarray  # (stamp copies, seconds length) byte offsets
+    nsec_index: np.ndarray  # (stamp copies, nanos length) byte offsets
+    bool_index: np.ndarray
+
+
+class _Scratch(NamedTuple):
+    """Rows a codec encodes batches into: constant bytes are written once, and the unaligned
+    word views of the doubles are built once."""
+
+    plan: _BatchPlan
+    rows: np.ndarray  # (capacity, W) uint8
+    words: tuple[np.ndarray, ...]  # per double run: (capacity, n) uint64 view of ``rows``
+
+
+@cache
+def _shared_batch_plans(
+    joint_names: tuple[str, ...], object_names: tuple[str, ...]
+) -> dict[tuple[int, int, tuple[bytes, bytes, bytes]], _BatchPlan]:
+    return {}
+
+
 @cache
 def _shared_layouts(
     joint_names: tuple[str, ...], object_names: tuple[str, ...]
@@ -192,6 +262,8 @@ class FrameCodec:
         self._nsec_varints: dict[int, bytes] = {}
         # Per message kind: message size -> timestamp length, for decoding.
         self._stamp_len_by_size: dict[str, dict[int, int]] | None = None
+        # Rows to encode batches into, per (seconds length, nanos length, row width).
+        self._scratch: dict[tuple[int, int, int], _Scratch] = {}
 
     def encode(self, frame: RobotFrame, log_time_ns: int) -> tuple[bytes, bytes, bytes]:
         """Returns the ``/tf``, ``/joint_states`` and ``/arm_status`` messages of ``frame``.
@@ -231,6 +303,138 @@ class FrameCodec:
         tf_end = layouts.tf.template.size
         joints_end = tf_end + layouts.joints.template.size
         return data[:tf_end], data[tf_end:joints_end], data[joints_end:]
+
+    def encode_batch(
+        self,
+        frames: FrameBatch,
+        log_times_ns: np.ndarray,
+        prefixes: tuple[bytes, bytes, bytes] = (b"", b"", b""),
+    ) -> list[EncodedFrames]:
+        """`encode` of every frame of ``frames`` at once, row i at ``log_times_ns[i]`` [ns]:
+        the same bytes, in one group per timestamp length.
+
+        Args:
+            frames: n frames.
+            log_times_ns: (n,) int64 log times in [ns], >= 0.
+            prefixes: bytes put in front of the ``/tf``, ``/joint_states`` and
+                ``/arm_status`` message of every row (a record header the caller fills in).
+
+        Raises:
+            ValueError: if the batch's arrays do not match the joint and object names.
+        """
+        count = frames.t_s.shape[0]
+        numbers = np.concatenate(
+            [
+                np.asarray(a).reshape(count, -1)
+                for a in (
+                    frames.ee_pos,
+                    frames.target_pos,
+                    frames.object_pos,
+                    frames.ee_quat,
+                    frames.target_quat,
+                    frames.object_quat,
+                    frames.qpos,
+                    frames.qvel,
+                    frames.gripper,
+                )
+            ],
+            axis=1,
+        )
+        if numbers.shape[1] != self._numbers_len:
+            raise ValueError(
+                f"frames have {numbers.shape[1]} numbers, expected {self._numbers_len} for "
+                f"{len(self.joint_names)} joints and {len(self.object_names)} objects"
+            )
+        words = numbers.astype(np.float32).astype(np.float64).view(np.uint64)
+        clamped = np.asarray(frames.clamped).reshape(count, 2).astype(np.uint8)
+        varints, sec_lens, nsec_lens = _stamp_varints(np.asarray(log_times_ns, dtype=np.int64))
+        keys = sec_lens * 8 + nsec_lens
+        kinds = np.flatnonzero(np.bincount(keys)).tolist()  # keys < 48; unique() costs more
+        groups: list[EncodedFrames] = []
+        for key in kinds:
+            sec_len, nsec_len = divmod(key, 8)
+            rows = np.flatnonzero(keys == key) if len(kinds) > 1 else np.arange(count)
+            plan = self._batch_plan(sec_len, nsec_len, prefixes)
+            scratch = self._scratch_for(plan, rows.size)
+            out = scratch.rows[: rows.size]
+            chosen = (
+                words[rows[:, None], plan.columns] if len(kinds) > 1 else words[:, plan.columns]
+            )
+            for (_, slots, part), view in zip(plan.double_runs, scratch.words, strict=True):
+                view[: rows.size, slots] = chosen[:, part]
+            out[:, plan.sec_index] = varints[rows, None, 0, :sec_len]
+            out[:, plan.nsec_index] = varints[rows, None, 1, :nsec_len]
+            out[:, plan.bool_index] = clamped[rows]
+            groups.append(EncodedFrames(rows, out, plan.starts, plan.sizes))
+        return groups
+
+    def _scratch_for(self, plan: _BatchPlan, count: int) -> _Scratch:
+        key = (plan.sec_index.shape[1], plan.nsec_index.shape[1], plan.template.size)
+        scratch = self._scratch.get(key)
+        if scratch is None or scratch.plan is not plan or scratch.rows.shape[0] < count:
+            width = plan.template.size
+            rows = np.empty(
+                (max(count, 2 * (0 if scratch is None else scratch.rows.shape[0])), width),
+                dtype=np.uint8,
+            )
+            rows[:] = plan.template
+            words = tuple(
+                np.ndarray(
+                    (rows.shape[0], (width - residue) // 8),
+                    dtype=np.uint64,
+                    buffer=rows,
+                    offset=residue,
+                    strides=(width, 8),
+                )
+                for residue, _, _ in plan.double_runs
+            )
+            scratch = self._scratch[key] = _Scratch(plan, rows, words)
+        return scratch
+
+    def _batch_plan(
+        self, sec_len: int, nsec_len: int, prefixes: tuple[bytes, bytes, bytes]
+    ) -> _BatchPlan:
+        plans = _shared_batch_plans(self.joint_names, self.object_names)
+        plan = plans.get((sec_len, nsec_len, prefixes))
+        if plan is None:
+            stamp_len = 2 + sec_len + nsec_len
+            pieces = (
+                self._tf_piece(stamp_len),
+                self._joints_piece(stamp_len),
+                self._arm_piece(stamp_len),
+            )
+            joined, starts = _Piece(), []
+            for prefix, piece in zip(prefixes, pieces, strict=True):
+                starts.append(len(joined.data))
+                joined.extend(_Piece(bytearray(prefix)), piece)
+            layout = _Layout.build(joined, stamp_len)
+            stamps = layout.stamp_index.reshape(-1, stamp_len)
+            template = layout.template.copy()
+            template[stamps[:, 0]] = 0x08
+            template[stamps[:, 1 + sec_len]] = 0x10
+            offsets = layout.double_index.reshape(-1, 8)[:, 0]
+            order = np.argsort(offsets % 8, kind="stable")
+            runs, at = [], 0
+            for residue in range(8):
+                chosen = order[offsets[order] % 8 == residue]
+                if chosen.size:
+                    part = slice(at, at + chosen.size)
+                    runs.append((residue, (offsets[chosen] - residue) // 8, part))
+                    at += chosen.size
+            plan = _BatchPlan(
+                template=template,
+                starts=tuple(starts),
+                sizes=tuple(len(piece.data) for piece in pieces),
+                columns=self._message_order[order],
+                double_runs=tuple(runs),
+                sec_index=stamps[:, 1 : 1 + sec_len],
+                nsec_index=stamps[:, 2 + sec_len :],
+                bool_index=layout.bool_index,
+            )
+            if len(plans) >= 64:  # a bound, should callers vary their prefixes
+                plans.clear()
+            plans[(sec_len, nsec_len, prefixes)] = plan
+        return plan
 
     def decode(
         self, tf: Sequence[bytes], joints: Sequence[bytes], arm: Sequence[bytes]

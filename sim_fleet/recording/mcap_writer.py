@@ -4,7 +4,10 @@ The ``mcap`` library's ``Writer`` costs about 7 µs per message in pure Python, 
 than a fleet shard can spend (5000 frames/s on one core, three messages per frame). This
 writer keeps the library's record classes for everything that happens once per chunk or once
 per file (header, schemas, channels, chunk and metadata indexes, statistics, summary, footer)
-and replaces only the per-message path with one ``struct`` pack into a ``bytearray``.
+and replaces only the per-message path with one ``struct`` pack, kept in a list of pieces
+joined when the chunk closes (a growing ``bytearray`` copies itself on every reallocation).
+Many frames' records can be built at once with numpy (``message_header`` and
+``fill_message_headers``) and appended with ``add_message_records``.
 The files it writes are ordinary indexed MCAP files: ``mcap.reader.make_reader`` and Foxglove
 read them.
 
@@ -52,13 +55,63 @@ _RECORD_PREFIX = struct.Struct("<BQ")
 CHUNK_FIELDS = struct.Struct("<QQQI")
 _MESSAGE_INDEX_PREFIX = struct.Struct("<BQHI")
 _ZSTD = b"zstd"
+# Where the per-message fields lie in a message record's header, in [bytes].
+_LENGTH_AT, _SEQUENCE_AT, _LOG_TIME_AT = 1, 11, 15
+
+
+def message_header(channel_id: int) -> bytes:
+    """The header of a message record on ``channel_id``, with its length, sequence and
+    times left 0 for `fill_message_headers`."""
+    return _pack_message_prefix(_MESSAGE_OPCODE, 0, channel_id, 0, 0, 0)
+
+
+def fill_message_headers(
+    records: np.ndarray,
+    starts: Sequence[int],
+    sizes: Sequence[int],
+    log_times: np.ndarray,
+    sequences: np.ndarray,
+) -> None:
+    """Fills in the headers of G rows of message records at once: the bytes
+    ``ChunkedMcapWriter.add_message`` appends for each message in turn.
+
+    Args:
+        records: (G, W) uint8 rows of records, each header from `message_header` and
+            followed by its message; changed in place.
+        starts: where each record of a row starts, in [bytes].
+        sizes: the length of each record's message in [bytes].
+        log_times: (G,) log time (and publish time) of each row's messages in [ns].
+        sequences: (G,) sequence number of each row's messages.
+    """
+    count, width = records.shape
+    for start, size in zip(starts, sizes, strict=True):
+        length = np.ndarray(
+            (count,), dtype="<u8", buffer=records, offset=start + _LENGTH_AT, strides=(width,)
+        )
+        length[:] = _MESSAGE_FIELDS_LEN + size
+        sequence = np.ndarray(
+            (count,), dtype="<u4", buffer=records, offset=start + _SEQUENCE_AT, strides=(width,)
+        )
+        sequence[:] = sequences
+        # Log time and publish time lie side by side.
+        times = np.ndarray(
+            (count, 2),
+            dtype="<u8",
+            buffer=records,
+            offset=start + _LOG_TIME_AT,
+            strides=(width, 8),
+        )
+        times[:] = log_times[:, None]
 
 
 @dataclass(slots=True)
 class _OpenChunk:
     """Records of the chunk being built, uncompressed, plus its message index."""
 
-    records: bytearray = field(default_factory=bytearray)
+    # The records' bytes in order, joined once when the chunk closes: appending to one
+    # growing bytearray costs more (its reallocations copy it again and again).
+    records: list[bytes | memoryview] = field(default_factory=list)
+    size: int = 0  # total length of ``records`` in [bytes]
     # Flat [channel id, log time, offset, channel id, log time, offset, ...]: one list
     # extend per message is the cheapest index to keep in Python.
     index: list[int] = field(default_factory=list)
@@ -148,17 +201,51 @@ class ChunkedMcapWriter:
         self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
     ) -> None:
         """Appends one message to the open chunk. Times in [ns]; this is the hot path."""
-        records = self._chunk.records
-        self._chunk.index.extend((channel_id, log_time, len(records)))
-        records += _pack_message_prefix(
-            _MESSAGE_OPCODE,
-            _MESSAGE_FIELDS_LEN + len(data),
-            channel_id,
-            sequence,
-            log_time,
-            publish_time,
+        chunk = self._chunk
+        chunk.index.extend((channel_id, log_time, chunk.size))
+        chunk.records.append(
+            _pack_message_prefix(
+                _MESSAGE_OPCODE,
+                _MESSAGE_FIELDS_LEN + len(data),
+                channel_id,
+                sequence,
+                log_time,
+                publish_time,
+            )
         )
-        records += data
+        chunk.records.append(data)
+        chunk.size += _MESSAGE_PREFIX.size + len(data)
+
+    def add_message_records(
+        self,
+        records: bytes | memoryview,
+        channel_ids: Sequence[int],
+        log_time: int,
+        offsets: Sequence[int],
+    ) -> None:
+        """Appends message records (see `fill_message_headers`) to the open chunk: the same
+        bytes and index as ``add_message`` of each message in turn. ``offsets`` [bytes] are
+        where each record starts in ``records``; times in [ns]."""
+        chunk = self._chunk
+        base = chunk.size
+        if len(channel_ids) == 3:  # a robot frame's three messages, unrolled: the hot path
+            (c0, c1, c2), (o0, o1, o2) = channel_ids, offsets
+            chunk.index += (
+                c0,
+                log_time,
+                base + o0,
+                c1,
+                log_time,
+                base + o1,
+                c2,
+                log_time,
+                base + o2,
+            )
+        else:
+            for channel_id, offset in zip(channel_ids, offsets, strict=True):
+                chunk.index += (channel_id, log_time, base + offset)
+        chunk.records.append(records)
+        chunk.size += len(records)
 
     def close_chunk_if_due(self, now_ns: int, max_age_ns: int) -> bool:
         """Closes the open chunk once it holds more than ``chunk_size`` bytes or its first
@@ -166,9 +253,7 @@ class ChunkedMcapWriter:
 
         Returns True if it closed the chunk."""
         chunk = self._chunk
-        if len(chunk.records) > self._chunk_size or (
-            chunk.index and now_ns - chunk.index[1] > max_age_ns
-        ):
+        if chunk.size > self._chunk_size or (chunk.index and now_ns - chunk.index[1] > max_age_ns):
             self.close_chunk()
             return True
         return False
@@ -185,7 +270,7 @@ class ChunkedMcapWriter:
         index = np.asarray(chunk.index, dtype=np.uint64).reshape(-1, 3)
         start_time = int(index[:, 1].min())
         end_time = int(index[:, 1].max())
-        raw = chunk.records
+        raw = b"".join(chunk.records)
         compressed = self._compressor.compress(raw)
         body_len = CHUNK_FIELDS.size + 4 + len(_ZSTD) + 8 + len(compressed)
         chunk_start = self._position
@@ -323,11 +408,13 @@ class ChunkedMcapWriter:
     def _append_to_chunk(self, record: Schema | Channel) -> None:
         builder = RecordBuilder()
         record.write(builder)
-        self._chunk.records += builder.end()
+        record = builder.end()
+        self._chunk.records.append(record)
+        self._chunk.size += len(record)
 
     def _flush_records_outside_chunk(self) -> None:
         if self._chunk.records:
-            self._write(bytes(self._chunk.records))
+            self._write(b"".join(self._chunk.records))
         self._chunk = _OpenChunk()
 
     def _write(self, data: bytes) -> None:

@@ -26,7 +26,7 @@ import queue
 import threading
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
@@ -44,6 +44,8 @@ log = logging.getLogger("dfactory.fleet")
 RECORDER_NICE = 10
 # Ticks of work waiting to be sent to the child (5 s at 100 Hz) before a tick waits.
 MAX_BACKLOG_TICKS = 500
+# Writes a tick may hold back for the next one's hand-off (`RecorderProcess.send_tick`).
+_DEFERRABLE = frozenset({"command", "event"})
 START_TIMEOUT_S = 60.0
 
 
@@ -87,6 +89,7 @@ class RecorderProcess:
         self.episodes_dir = Path(episodes_dir)
         self._args = (str(self.episodes_dir), list(joint_names), list(object_names), nice)
         self._ops: list[tuple[Any, ...]] = []
+        self._deferred = False  # this tick's writes wait for the next tick's hand-off
         self._outbox: queue.Queue[list[tuple[Any, ...]] | None] = queue.Queue(MAX_BACKLOG_TICKS)
         self._finishing: dict[str, Future[FinishedEpisode]] = {}
         self._lock = threading.Lock()
@@ -136,7 +139,7 @@ class RecorderProcess:
         if self._process is None:
             return
         if self._dead is None:
-            self.send_tick()
+            self.send_tick(flush=True)
         # None ends the sender, which may wait on the outbox even after the child died.
         self._outbox.put(None)
         for thread in self._threads:
@@ -162,11 +165,20 @@ class RecorderProcess:
         if episode_ids:
             self._ops.append(("frames", list(episode_ids), frames))
 
-    def send_tick(self) -> None:
-        """Hand this tick's work to the sender; waits only while MAX_BACKLOG_TICKS are queued."""
+    def send_tick(self, flush: bool = False) -> None:
+        """Hand this tick's work to the sender; waits only while MAX_BACKLOG_TICKS are queued.
+
+        A tick that only wrote commands and events (every other tick at 100 Hz control,
+        between frame ticks) is sent with the next one: each hand-off wakes the sender and
+        costs a pickling of its own, and those writes are not waited for. ``flush`` sends
+        whatever is queued."""
         if not self._ops or self._dead is not None:
             self._ops = []
             return
+        if not (flush or self._deferred) and all(op[0] in _DEFERRABLE for op in self._ops):
+            self._deferred = True
+            return
+        self._deferred = False
         ops, self._ops = self._ops, []
         while self._dead is None:
             with contextlib.suppress(queue.Full):
@@ -339,6 +351,31 @@ class _EpisodeWriter:
             self.replies.send(("error", key if isinstance(key, str) else "?", str(exc)))
 
     def _frames(self, episode_ids: list[str], frames: FrameBatch) -> None:
+        """One frame per episode, all encoded at once (`EpisodeRecorder.write_frames`); one
+        at a time, so that each episode's failure is its own, if the batch is refused."""
+        entries = [self.episodes.get(episode_id) for episode_id in episode_ids]
+        known = [row for row, entry in enumerate(entries) if entry is not None]
+        if len(known) < len(entries):  # an episode whose open failed
+            index = np.asarray(known, dtype=np.intp)
+            frames = FrameBatch(*(getattr(frames, f.name)[index] for f in fields(FrameBatch)))
+            episode_ids = [episode_ids[row] for row in known]
+        open_entries = [entry for entry in entries if entry is not None]
+        try:
+            failed = EpisodeRecorder.write_frames([entry[0] for entry in open_entries], frames)
+        except Exception:
+            self._frames_one_by_one(episode_ids, frames)
+            return
+        motion = MotionTrace.batch_rows(frames.t_s, frames.ee_pos, frames.gripper)
+        size = MotionTrace.ROW_BYTES
+        for row, entry in enumerate(open_entries):
+            exc = failed.get(row)
+            if exc is None:
+                entry[1].append_row(motion[row * size : (row + 1) * size])
+            else:
+                log.error("recording a frame of episode %s failed", episode_ids[row], exc_info=exc)
+                self.replies.send(("error", episode_ids[row], str(exc)))
+
+    def _frames_one_by_one(self, episode_ids: list[str], frames: FrameBatch) -> None:
         for row, episode_id in enumerate(episode_ids):
             entry = self.episodes.get(episode_id)
             if entry is None:

@@ -25,10 +25,14 @@ from typing import Any, BinaryIO
 import numpy as np
 import orjson
 
-from sim_fleet.frames import RobotFrame
+from sim_fleet.frames import FrameBatch, RobotFrame
 from sim_fleet.recording import channels as ch
 from sim_fleet.recording.frame_codec import FrameCodec
-from sim_fleet.recording.mcap_writer import ChunkedMcapWriter
+from sim_fleet.recording.mcap_writer import (
+    ChunkedMcapWriter,
+    fill_message_headers,
+    message_header,
+)
 from sim_fleet.recording.storage import (
     PARTIAL_SUFFIX,
     as_utc,
@@ -128,6 +132,7 @@ class EpisodeRecorder:
         self._tf = self._channel(ch.TF_TOPIC, "foxglove.FrameTransforms")
         self._joints = self._channel(ch.JOINT_STATES_TOPIC, "foxglove.JointStates")
         self._arm = self._channel(ch.ARM_STATUS_TOPIC, "dfactory.ArmStatus")
+        self._frame_channels = (self._tf, self._joints, self._arm)
         self._commands = self._channel(ch.COMMANDS_TOPIC, "dfactory.Command")
         self._log = self._channel(ch.LOG_TOPIC, "foxglove.Log")
         self._events = {
@@ -217,6 +222,75 @@ class EpisodeRecorder:
             self._first_t_s = frame.t_s
         self._last_t_s = frame.t_s
         self._after_write(log_time)
+
+    @staticmethod
+    def write_frames(
+        recorders: Sequence[EpisodeRecorder], frames: FrameBatch
+    ) -> dict[int, Exception]:
+        """`write_frame` of row i of ``frames`` to ``recorders[i]``, for every row at once:
+        each file gets the bytes ``write_frame`` writes, with one numpy encoding for the
+        batch and a few Python steps per row.
+
+        Returns:
+            The rows whose frame was recorded but whose chunk could not be written (an
+            ``OSError``, say), with the exception: ``write_frame`` would have raised it.
+
+        Raises:
+            ValueError: if the batch's rows do not match the recorders (one row per
+                recorder, each recorder once, all with the same joint and object names).
+            RecordingError: if one of the recorders is finished or aborted.
+            Nothing is written when either is raised.
+        """
+        count = len(recorders)
+        if frames.t_s.shape != (count,) or len({id(r) for r in recorders}) != count:
+            raise ValueError(
+                f"expected one row per recorder, each recorder once: {count} recorders "
+                f"({len({id(r) for r in recorders})} distinct), {frames.t_s.shape} rows"
+            )
+        if count == 0:
+            return {}
+        first = recorders[0]
+        codec, channels = first._codec, first._frame_channels
+        for recorder in recorders:
+            recorder._check_open()
+            if recorder._codec._layouts is not codec._layouts:
+                raise ValueError("the recorders of one batch must share joint and object names")
+            if recorder._frame_channels != channels:
+                raise ValueError("the recorders of one batch must share their frame channels")
+        t_s = np.asarray(frames.t_s, dtype=np.float64)
+        # round() of each t_s * 1e9 as `write_frame` takes it: rint rounds half to even too.
+        log_times = np.array([r._start_ns for r in recorders], dtype=np.int64) + np.rint(
+            t_s * 1e9
+        ).astype(np.int64)
+        sequences = np.array([r.frame_count for r in recorders], dtype=np.int64)
+        times, stamps = t_s.tolist(), log_times.tolist()
+        failed: dict[int, Exception] = {}
+        headers = (
+            message_header(channels[0]),
+            message_header(channels[1]),
+            message_header(channels[2]),
+        )
+        for group in codec.encode_batch(frames, log_times, headers):
+            rows = group.rows
+            fill_message_headers(
+                group.messages, group.starts, group.sizes, log_times[rows], sequences[rows]
+            )
+            # Bytes, not views: each file's chunk keeps only its own rows alive.
+            data, width, starts = group.messages.tobytes(), group.messages.shape[1], group.starts
+            for k, row in enumerate(rows.tolist()):
+                recorder, log_time, t = recorders[row], stamps[row], times[row]
+                recorder._writer.add_message_records(
+                    data[k * width : (k + 1) * width], channels, log_time, starts
+                )
+                recorder.frame_count += 1
+                if recorder._first_t_s is None:
+                    recorder._first_t_s = t
+                recorder._last_t_s = t
+                try:
+                    recorder._after_write(log_time)
+                except Exception as exc:  # this file's chunk; the other rows go on
+                    failed[row] = exc
+        return failed
 
     def write_command(
         self,

@@ -154,3 +154,58 @@ def parse_command(payload: Mapping[str, Any]) -> RobotCommand:
         if not (0.0 <= low <= 1.0 and 0.0 <= high <= 1.0):
             raise InvalidCommandError(f"gripper: values must lie in [0, 1], got {gripper}")
     return RobotCommand(**fields, _checked=True)
+
+
+# The fields a target batch may set: those whose checks need no other field of the command.
+BATCH_FIELDS = ("pos", "quat", "gripper")
+
+
+@dataclass(frozen=True, slots=True)
+class TargetBatch:
+    """Validated pose and gripper targets of m commands, one robot each; None leaves that
+    part unchanged for every robot of the batch. Both arms are addressed (no ``active``).
+
+    Attributes:
+        pos: (m, 2, 3) end-effector target positions in [m], world frame.
+        quat: (m, 2, 4) end-effector target orientations, unit quaternions (w, x, y, z).
+        gripper: (m, 2) gripper opening commands in [0, 1].
+    """
+
+    pos: np.ndarray | None = None
+    quat: np.ndarray | None = None
+    gripper: np.ndarray | None = None
+
+
+def parse_target_batch(values: Mapping[str, list[Any]]) -> TargetBatch | None:
+    """Validate the same fields of m commands at once, as `parse_command` does one by one.
+
+    Args:
+        values: for each field given (some of ``BATCH_FIELDS``, at least one), the m
+            commands' untrusted values, in one order.
+
+    Returns:
+        The checked arrays (copies), quaternions normalized to unit length exactly as
+        `parse_command` normalizes them; None when `parse_command` would refuse any of the
+        commands (it then gives the reason, one command at a time).
+    """
+    arrays: dict[str, np.ndarray] = {}
+    for name, column in values.items():
+        try:
+            array = np.array(column, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
+            return None
+        if array.shape != (len(column), *COMMAND_FIELDS[name]):
+            return None
+        arrays[name] = array
+    if not arrays or not all(np.isfinite(array).all() for array in arrays.values()):
+        return None
+    quat = arrays.get("quat")
+    if quat is not None:
+        norm = np.hypot.reduce(quat, axis=2)  # per quaternion, as `unit_quaternions`
+        if not norm.min() >= MIN_QUATERNION_NORM:
+            return None
+        quat /= norm[:, :, None]
+    gripper = arrays.get("gripper")
+    if gripper is not None and not ((gripper >= 0.0) & (gripper <= 1.0)).all():
+        return None
+    return TargetBatch(**arrays)

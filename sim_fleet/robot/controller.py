@@ -19,7 +19,7 @@ from enum import IntEnum
 import numpy as np
 
 from sim_fleet.robot import ik, model, workcell
-from sim_fleet.robot.commands import RobotCommand
+from sim_fleet.robot.commands import RobotCommand, TargetBatch
 
 _Z_MIN = workcell.TABLE_TOP_Z + 0.012  # the finger tips just touch the table
 
@@ -87,7 +87,7 @@ class FleetController:
 
     def __init__(self, n_robots: int, config: ControllerConfig | None = None) -> None:
         self.config = config or ControllerConfig()
-        k = n_robots
+        k = self.n_robots = n_robots
         self.period_s = 1.0 / self.config.control_hz
         ranges = np.asarray(model.ARM_JOINT_RANGES)
         self.joint_lower = np.broadcast_to(ranges[:, 0], (2, 6)).copy()
@@ -144,12 +144,13 @@ class FleetController:
         # Index with a slice when both arms are addressed: the common case stays cheap.
         arms: slice | np.ndarray = slice(None) if command.active is None else command.active
         if command.joints is not None:
-            joints = np.clip(command.joints, self.joint_lower, self.joint_upper)
+            joints = np.minimum(np.maximum(command.joints, self.joint_lower), self.joint_upper)
             self.joint_target[i, arms] = joints[arms]
             self.mode[i, arms] = ArmMode.JOINT
             self.clamped[i, arms] = False
         if command.pos is not None:
-            pos = np.clip(command.pos, self.workspace_lower, self.workspace_upper)
+            # The two ufuncs of np.clip without its wrapper's cost (a command is finite).
+            pos = np.minimum(np.maximum(command.pos, self.workspace_lower), self.workspace_upper)
             self.target_pos[i, arms] = pos[arms]
             self.clamped[i, arms] = (pos != command.pos).any(axis=1)[arms]
         if command.quat is not None:
@@ -160,6 +161,27 @@ class FleetController:
             self.gripper_cmd[i] = command.gripper
         self.last_command_s[i] = t_s
         self.holding[i] = False
+
+    def apply_targets(self, rows: np.ndarray, batch: TargetBatch, t_s: np.ndarray) -> None:
+        """Take validated targets for the robots ``rows``, as `apply` takes each of them.
+
+        Args:
+            rows: (m,) distinct robot indexes, one per command of `batch`.
+            batch: the commands' pose and gripper targets, both arms each.
+            t_s: (m,) robot times the commands were received at in [s].
+        """
+        if batch.pos is not None:
+            pos = np.minimum(np.maximum(batch.pos, self.workspace_lower), self.workspace_upper)
+            self.target_pos[rows] = pos
+            self.clamped[rows] = (pos != batch.pos).any(axis=2)
+        if batch.quat is not None:
+            self.target_quat[rows] = batch.quat
+        if batch.pos is not None or batch.quat is not None:
+            self.mode[rows] = ArmMode.POSE
+        if batch.gripper is not None:
+            self.gripper_cmd[rows] = batch.gripper
+        self.last_command_s[rows] = t_s
+        self.holding[rows] = False
 
     def hold(
         self, robots: np.ndarray, q_meas: np.ndarray, ee_pos: np.ndarray, ee_quat: np.ndarray
@@ -186,8 +208,9 @@ class FleetController:
         ee_pos: np.ndarray,
         ee_quat: np.ndarray,
         jac: np.ndarray,
+        rows: np.ndarray | None = None,
     ) -> np.ndarray:
-        """One control tick for every robot.
+        """One control tick for every robot, or for the robots ``rows`` only.
 
         Args:
             t_s: (K,) robot times in [s].
@@ -195,36 +218,56 @@ class FleetController:
             ee_pos: (K, 2, 3) measured end-effector positions in [m].
             ee_quat: (K, 2, 4) measured end-effector orientations.
             jac: (K, 2, 6, 6) end-effector Jacobians at q_meas.
+            rows: (n,) indexes of the robots to update, or None for all; then every other
+                argument has n rows instead of K (their commands stay as they were: a robot
+                whose physics rests needs none).
 
         Returns:
             (K, 2, 6) joint commands in [rad] (also stored in `q_cmd`).
         """
+        pick: slice | np.ndarray = slice(None) if rows is None else rows
         # The slack absorbs rounding of tick times, so silence of exactly deadman_s holds.
-        silence_s = t_s - self.last_command_s
-        expired = ~self.holding & (silence_s >= self.config.deadman_s - 1e-9)
+        silence_s = t_s - self.last_command_s[pick]
+        expired = ~self.holding[pick] & (silence_s >= self.config.deadman_s - 1e-9)
         if np.any(expired):
-            self.hold(expired, q_meas, ee_pos, ee_quat)
-        q_pose, self.residual = ik.ik_joint_update(
-            self.q_cmd,
+            held = np.zeros(self.n_robots, dtype=bool)
+            held[np.arange(self.n_robots)[pick][expired]] = True
+            self.hold(held, *(self._full(x, pick) for x in (q_meas, ee_pos, ee_quat)))
+        q_cmd = self.q_cmd[pick]
+        q_pose, residual = ik.ik_joint_update(
+            q_cmd,
             q_meas,
             jac,
             ee_pos,
             ee_quat,
-            self.target_pos,
-            self.target_quat,
+            self.target_pos[pick],
+            self.target_quat[pick],
             self.joint_lower,
             self.joint_upper,
             self.max_step,
             damping=self.config.ik_damping,
             iterations=self.config.ik_iterations,
         )
-        joint_mode = self.mode == ArmMode.JOINT
+        joint_mode = self.mode[pick] == ArmMode.JOINT
         if np.any(joint_mode):
-            step = ik.limit_joint_step(self.joint_target - self.q_cmd, self.max_step)
-            q_pose[joint_mode] = self.q_cmd[joint_mode] + step[joint_mode]
+            step = ik.limit_joint_step(self.joint_target[pick] - q_cmd, self.max_step)
+            q_pose[joint_mode] = q_cmd[joint_mode] + step[joint_mode]
             # A joint-mode arm reports its current pose as its target, so a later command
             # that sets only an orientation or only a position starts from where the arm is.
-            self.target_pos[joint_mode] = ee_pos[joint_mode]
-            self.target_quat[joint_mode] = ee_quat[joint_mode]
-        self.q_cmd = q_pose
+            target_pos, target_quat = self.target_pos[pick], self.target_quat[pick]
+            target_pos[joint_mode] = ee_pos[joint_mode]
+            target_quat[joint_mode] = ee_quat[joint_mode]
+            self.target_pos[pick], self.target_quat[pick] = target_pos, target_quat
+        if rows is None:
+            self.q_cmd, self.residual = q_pose, residual
+        else:
+            self.q_cmd[rows], self.residual[rows] = q_pose, residual
         return self.q_cmd
+
+    def _full(self, values: np.ndarray, pick: slice | np.ndarray) -> np.ndarray:
+        """(K, ...) from the rows ``pick`` of (n, ...) ``values``; the other rows zero."""
+        if isinstance(pick, slice):
+            return values
+        full = np.zeros((self.n_robots, *values.shape[1:]))
+        full[pick] = values
+        return full

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 _EPS = 1e-12
+_TINY = 1e-300  # a floor for divisors far below any scale that matters
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -112,13 +113,24 @@ def quat_to_mat(q: np.ndarray) -> np.ndarray:
 def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     """(..., 4) unit quaternions to (..., 3) rotation vectors (axis times angle in [rad]),
     taking the shorter of the two equivalent rotations."""
-    q = quat_normalize(q)
-    v = q[..., 1:]
-    sin_half = np.linalg.norm(v, axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(sin_half, q[..., :1])
-    # Near zero angle the axis is ill-defined; angle / sin(angle/2) tends to 2.
-    scale = np.where(sin_half > 1e-9, angle / np.maximum(sin_half, _EPS), 2.0)
-    return v * scale
+    return _rotvec_of(np.asarray(q, dtype=float))
+
+
+def _rotvec_of(q: np.ndarray) -> np.ndarray:
+    """`quat_to_rotvec` of (..., 4) float quaternions, in few numpy calls.
+
+    The rotation vector is v / |v| times the angle 2 atan2(|v|, |w|), which does not change
+    when q is scaled, so q needs no normalization; the sign of w picks the shorter rotation
+    (w = 0 counts as positive). atan2 stays exact for small angles, where the scale
+    2 atan2(|v|, |w|) / |v| tends to 2 / |w|, so no separate small-angle branch is needed.
+    """
+    w, v = q[..., 0], q[..., 1:]
+    sin_half = np.sqrt(np.einsum("...i,...i->...", v, v))
+    scale = np.arctan2(sin_half, np.abs(w))
+    scale *= np.where(w < 0.0, -2.0, 2.0)
+    # Zero rotations (v = 0) get a zero vector; the floor only avoids dividing by zero.
+    scale /= np.maximum(sin_half, _TINY)
+    return v * scale[..., None]
 
 
 def rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
@@ -138,7 +150,20 @@ def orientation_error(target_quat: np.ndarray, current_quat: np.ndarray) -> np.n
     Returns:
         (..., 3) rotation vector in [rad], world frame: target = exp(err) * current.
     """
-    return quat_to_rotvec(quat_multiply(target_quat, quat_conjugate(current_quat)))
+    return _rotvec_of(_times_conjugate(np.asarray(target_quat), np.asarray(current_quat)))
+
+
+# target ⊗ conj(current) = M(target) @ current, where M's entry (k, j) is
+# _TIMES_CONJ_SIGN[k, j] * target[_TIMES_CONJ_INDEX[k, j]].
+_TIMES_CONJ_INDEX = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_TIMES_CONJ_SIGN = np.array(
+    [[1.0, 1.0, 1.0, 1.0], [1.0, -1.0, 1.0, -1.0], [1.0, -1.0, -1.0, 1.0], [1.0, 1.0, -1.0, -1.0]]
+)
+
+
+def _times_conjugate(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a ⊗ conj(b) of (..., 4) quaternions (broadcast), as one batched matrix-vector product."""
+    return np.matmul(a[..., _TIMES_CONJ_INDEX] * _TIMES_CONJ_SIGN, b[..., None])[..., 0]
 
 
 def pose_error(
@@ -165,10 +190,25 @@ def hinge_jacobian(axes: np.ndarray, anchors: np.ndarray, point: np.ndarray) -> 
         point: (..., 3) the point in [m].
 
     Returns:
-        (..., 6, n) Jacobian: rows 0-2 in [m/rad], rows 3-5 dimensionless.
+        (..., 6, n) Jacobian: rows 0-2 in [m/rad], rows 3-5 dimensionless. It is the
+        transposed view of a C-contiguous (..., n, 6) array, whose rows `dls_step` uses as is.
     """
-    linear = np.cross(axes, point[..., None, :] - anchors)
-    return np.swapaxes(np.concatenate([linear, axes], axis=-1), -1, -2)
+    axes = np.asarray(axes, dtype=float)
+    arm = np.asarray(point)[..., None, :] - anchors  # (..., n, 3)
+    rows = np.empty((*np.broadcast_shapes(axes.shape, arm.shape)[:-1], 6))
+    # The cross product component by component: each operand is a strided view that numpy
+    # walks in one loop, where np.cross pays for moving axes and for temporaries.
+    a_x, a_y, a_z = axes[..., 0], axes[..., 1], axes[..., 2]
+    r_x, r_y, r_z = arm[..., 0], arm[..., 1], arm[..., 2]
+    l_x, l_y, l_z = rows[..., 0], rows[..., 1], rows[..., 2]
+    np.multiply(a_y, r_z, out=l_x)
+    l_x -= a_z * r_y
+    np.multiply(a_z, r_x, out=l_y)
+    l_y -= a_x * r_z
+    np.multiply(a_x, r_y, out=l_z)
+    l_z -= a_y * r_x
+    rows[..., 3:] = axes
+    return np.swapaxes(rows, -1, -2)
 
 
 def dls_step(jac: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
@@ -182,12 +222,32 @@ def dls_step(jac: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
     Returns:
         (..., n) joint step in [rad].
     """
-    jac_t = np.ascontiguousarray(np.swapaxes(jac, -1, -2))
-    jjt = jac @ jac_t
+    jac_c, jac_t = _contiguous_pair(jac)
+    return _dls_step(jac_c, jac_t, err, damping)
+
+
+def _contiguous_pair(jac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """C-contiguous copies of (..., 6, n) J and of its transpose (..., n, 6).
+
+    Batched matrix products of small matrices are several times faster on contiguous
+    operands; at most one of the two needs a copy when jac comes from `hinge_jacobian`.
+    """
+    jac = np.asarray(jac, dtype=float)
+    return np.ascontiguousarray(jac), np.ascontiguousarray(np.swapaxes(jac, -1, -2))
+
+
+def _dls_step(jac: np.ndarray, jac_t: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
+    """`dls_step` with (..., 6, n) J and (..., n, 6) J^T both C-contiguous."""
+    jjt = np.matmul(jac, jac_t)
     diagonal = np.einsum("...ii->...i", jjt)  # a writable view of the diagonals
     diagonal += damping**2
     y = np.linalg.solve(jjt, err[..., None])
-    return (jac_t @ y)[..., 0]
+    return np.matmul(jac_t, y)[..., 0]
+
+
+def _times(jac: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """J x of (..., m, n) J and (..., n) x: (..., m)."""
+    return np.matmul(jac, x[..., None])[..., 0]
 
 
 def limit_joint_step(dq: np.ndarray, max_step: np.ndarray) -> np.ndarray:
@@ -203,8 +263,14 @@ def limit_joint_step(dq: np.ndarray, max_step: np.ndarray) -> np.ndarray:
     Returns:
         (..., n) the scaled steps.
     """
-    ratio = np.max(np.abs(dq) / max_step, axis=-1, keepdims=True)
-    return dq / np.maximum(ratio, 1.0)
+    ratios = np.abs(dq)
+    ratios /= max_step
+    # A running maximum over the few joints: numpy's reductions along a short last axis
+    # cost several times more per row.
+    ratio = ratios[..., :1].copy()
+    for j in range(1, ratios.shape[-1]):
+        np.maximum(ratio, ratios[..., j : j + 1], out=ratio)
+    return dq / np.maximum(ratio, 1.0, out=ratio)
 
 
 def clamp_to_box(pos: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -259,13 +325,15 @@ def ik_joint_update(
     Returns:
         (new q_cmd (..., n) in [rad], predicted residual error (..., 6)).
     """
+    jac, jac_t = _contiguous_pair(jac)
     base_err = pose_error(target_pos, target_quat, ee_pos, ee_quat)
     q_new = q_cmd
     for _ in range(iterations):
-        err = base_err - (jac @ (q_new - q_meas)[..., None])[..., 0]
-        q_trial = q_new + dls_step(jac, err, damping)
+        err = base_err - _times(jac, q_new - q_meas)
+        q_trial = q_new + _dls_step(jac, jac_t, err, damping)
         # The velocity limit bounds the whole tick's change, however many iterations ran.
         q_new = q_cmd + limit_joint_step(q_trial - q_cmd, max_step)
-        q_new = np.clip(q_new, joint_lower, joint_upper)
-    residual = base_err - (jac @ (q_new - q_meas)[..., None])[..., 0]
+        # np.clip's two ufuncs without its wrapper's cost.
+        np.minimum(np.maximum(q_new, joint_lower, out=q_new), joint_upper, out=q_new)
+    residual = base_err - _times(jac, q_new - q_meas)
     return q_new, residual

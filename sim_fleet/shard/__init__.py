@@ -5,6 +5,7 @@ Its parts, each with one job:
 - `shard`: the `Shard` and its tick loop, which reads top to bottom (`Shard.step_once`);
 - `clock`: tick pacing on a per-shard phase, lateness and timing stats;
 - `bus_io`: the Redis transport (commands and control requests in, states out);
+- `states`: the state messages of a group of robots, written as PUBLISH commands;
 - `commands`: bus commands checked and mapped to robot commands (the teleop clutch);
 - `control`: the control-request state machine (assign, release, takeover, handback, …);
 - `episodes`: the episode lifecycle (start, record, detect, finish, announce);

@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import redis
 
 from sim_fleet import bus
+from sim_fleet.frames import FrameBatch
 from sim_fleet.resp import Endpoint, PubSubSocket
+from sim_fleet.shard.states import RobotStatus, StateEncoder
 
 log = logging.getLogger("dfactory.fleet")
 
@@ -148,6 +150,18 @@ class StatePublisher:
         self.client = client
         self._connection: Any = reply_off_connection(client)
         self._reconnect_at = 0.0
+        self._encoder = StateEncoder()
+
+    def publish_states(
+        self,
+        rows: Sequence[int],
+        batch: FrameBatch,
+        robots: Sequence[RobotStatus],
+        t_server_ms: float,
+    ) -> None:
+        """Publish the ``state`` messages of the robots ``rows`` in one write (see
+        `StateEncoder.publishes`)."""
+        self.write(self._encoder.publishes(rows, batch, robots, t_server_ms))
 
     def write(self, packed: bytes) -> None:
         if self._connection is None:

@@ -11,6 +11,7 @@ import numpy as np
 
 from sim_fleet.robot import teleop_mapping
 from sim_fleet.robot.commands import (
+    BATCH_FIELDS,
     InvalidCommandError,
     RobotCommand,
     checked_array,
@@ -33,9 +34,12 @@ def seq_and_client_time(payload: dict[str, Any]) -> tuple[int, float]:
         InvalidCommandError: naming the field.
     """
     seq = payload.get("seq")
+    raw = payload.get("t_client", 0.0)
+    # What the bus carries (exact int and float): the checks below, without their cost.
+    if type(seq) is int and 0 <= seq < MAX_SEQ and type(raw) is float and math.isfinite(raw):
+        return seq, raw
     if not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq < MAX_SEQ:
         raise InvalidCommandError(f"seq: expected an integer in [0, 2^63), got {seq!r:.40}")
-    raw = payload.get("t_client", 0.0)
     t_client = math.nan
     if isinstance(raw, int | float) and not isinstance(raw, bool):
         with contextlib.suppress(OverflowError):  # an integer beyond the float range
@@ -43,6 +47,17 @@ def seq_and_client_time(payload: dict[str, Any]) -> tuple[int, float]:
     if not math.isfinite(t_client):
         raise InvalidCommandError(f"t_client: expected a finite number in [ms], got {raw!r:.40}")
     return seq, t_client
+
+
+def plain_target_fields(payload: dict[str, Any]) -> tuple[str, ...] | None:
+    """The fields a ``target`` command sets, when each is one of ``BATCH_FIELDS`` (so
+    `parse_target_batch` can check it together with other robots' commands); None for any
+    other command (another kind, ``joints`` or ``active``, nothing set), which
+    `to_robot_command` takes one at a time."""
+    if payload.get("kind", "target") != "target" or "joints" in payload or "active" in payload:
+        return None
+    fields = tuple([name for name in BATCH_FIELDS if name in payload])  # a list: cheaper
+    return fields or None
 
 
 def uncertainty(payload: dict[str, Any]) -> float | None:

@@ -243,7 +243,8 @@ class Episodes:
                 continue
             if not finite[slot.index]:
                 continue  # `record` ends the episode
-            frame = self.world.frame(slot.index)
+            # The checks only read the frame; a policy robot's detector may keep it.
+            frame = self.world.frame(slot.index, copy=slot.state == "policy")
             for name in slot.progress.update(frame):
                 slot.recorder.write_event(
                     frame.t_s, "subtask", {"name": name, "source": "sim", "t_s": frame.t_s}

@@ -53,8 +53,7 @@ from sim_fleet import bus, contract
 from sim_fleet.cameras import CameraRig
 from sim_fleet.recording import recover_partials
 from sim_fleet.recording.process import RecorderProcess, RemoteEpisode
-from sim_fleet.resp import publish as resp_publish
-from sim_fleet.robot.commands import InvalidCommandError, RobotCommand
+from sim_fleet.robot.commands import InvalidCommandError, RobotCommand, parse_target_batch
 from sim_fleet.shard import bus_io, commands
 from sim_fleet.shard.clock import TickClock
 from sim_fleet.shard.control import ControlPlane, new_seed
@@ -73,7 +72,7 @@ from sim_fleet.shard.rates import (
 )
 from sim_fleet.shard.slot import RobotSlot
 from sim_fleet.tasks.needs_help import HelpConfig
-from sim_fleet.world import STATE_ARRAYS, World
+from sim_fleet.world import World
 
 log = logging.getLogger("dfactory.fleet")
 
@@ -196,7 +195,7 @@ class Shard:
             if slot.recorder is not None:
                 # A stopping shard keeps what was recorded: the episode ends as a failure.
                 self.episodes.finish(slot, "failure", "shard stopped", self.client)
-        self.recorder.send_tick()
+        self.recorder.send_tick(flush=True)
         self._finisher.shutdown(wait=True)  # every finish answered, or failed
         self.recorder.close()
         self.cameras.close()
@@ -255,7 +254,7 @@ class Shard:
             self.episodes.record(finite)
             if self.cameras.requests:
                 recorders = {s.index: s.recorder for s in self.slots if s.recorder is not None}
-                self.cameras.render_due(self.world.datas, recorders)
+                self.cameras.render_due(self.world, recorders)
         self.recorder.send_tick()
         self._heartbeat()
         t5 = clock()
@@ -284,10 +283,50 @@ class Shard:
     def _drain_commands(self) -> None:
         arrived_s = time.time()
         latest = bus_io.drain_commands(self._commands, self.by_id, self._control_hinted)
+        self._apply_commands(latest, arrived_s)
+
+    def _apply_commands(self, latest: dict[str, dict[str, Any]], arrived_s: float) -> None:
+        """Apply the latest command of each robot (by robot id), in that order, as
+        `_apply_command` applies each. The plain ``target`` commands of robots their
+        session drives, with a fresh seq, are checked and applied together, one batch per
+        set of fields; a batch that fails its checks, and every other command, goes one
+        by one through `_apply_command`, which gives the reason of a refusal."""
+        # Per command: its slot and payload, and (seq, t_client) once it joined a batch.
+        taken: list[tuple[RobotSlot, dict[str, Any], tuple[int, float] | None]] = []
+        times_s: dict[int, float] = {}  # robot times of the batched commands in [s]
+        batches: dict[tuple[str, ...], list[int]] = {}
         for rid, payload in latest.items():
             slot = self.by_id.get(rid)
-            if slot is not None:
+            if slot is None:
+                continue
+            fields = commands.plain_target_fields(payload)
+            seq_t: tuple[int, float] | None = None
+            if fields is not None and slot.driven() and payload.get("session") == slot.session:
+                with contextlib.suppress(InvalidCommandError):  # refused one by one below
+                    seq_t = commands.seq_and_client_time(payload)
+                if seq_t is not None and seq_t[0] > slot.last_seq:
+                    batches.setdefault(fields, []).append(len(taken))
+                else:
+                    seq_t = None
+            taken.append((slot, payload, seq_t))
+        world = self.world
+        for fields, members in batches.items():
+            batch = parse_target_batch(
+                {name: [taken[k][1][name] for k in members] for name in fields}
+            )
+            if batch is None:
+                for k in members:
+                    taken[k] = (taken[k][0], taken[k][1], None)
+                continue
+            rows = [taken[k][0].index for k in members]
+            t_s = [world.time_s(i) for i in rows]
+            world.controller.apply_targets(np.array(rows), batch, np.array(t_s))
+            times_s.update(zip(rows, t_s, strict=True))
+        for slot, payload, seq_t in taken:
+            if seq_t is None:
                 self._apply_command(slot, payload, arrived_s)
+            else:
+                self._command_taken(slot, payload, *seq_t, None, arrived_s, times_s[slot.index])
 
     def _apply_command(self, slot: RobotSlot, payload: dict[str, Any], arrived_s: float) -> None:
         if not slot.driven() or payload.get("session") != slot.session:
@@ -310,6 +349,20 @@ class Shard:
             slot.rejected += 1
             slot.last_error = str(exc)
             return
+        self._command_taken(slot, payload, seq, t_client, hand, arrived_s, None)
+
+    def _command_taken(
+        self,
+        slot: RobotSlot,
+        payload: dict[str, Any],
+        seq: int,
+        t_client: float,
+        hand: commands.HandStates | None,
+        arrived_s: float,
+        t_s: float | None,
+    ) -> None:
+        """The slot's bookkeeping once its command is applied: seq, state, recording;
+        ``t_s`` is the robot's time in [s] when known (None: read it from the world)."""
         # Only an applied command moves the clutch mapping on: a refused one leaves no trace.
         if hand is not None:
             slot.hand = hand
@@ -328,7 +381,7 @@ class Shard:
             self._commands_to_record.append(
                 (
                     slot.recorder,
-                    self.world.time_s(slot.index),
+                    self.world.time_s(slot.index) if t_s is None else t_s,
                     seq,
                     slot.session,
                     arrived_s,
@@ -400,43 +453,16 @@ class Shard:
             if group is rest:
                 continue
             publish_started = time.perf_counter()
-            t_server_ms = time.time() * 1e3
-            times, arrays = self.world.state_rows(group)
-            batch = []
-            for i, t_s, robot_arrays in zip(group, times, arrays, strict=True):
-                slot = self.slots[i]
-                message = self._state(slot, t_s, robot_arrays, t_server_ms)
-                batch.append(resp_publish(slot.channel, bus.encode_state(message)))
-            self._states.write(b"".join(batch))
+            self._states.publish_states(
+                group,
+                self.world.frame_batch(group),
+                [self.slots[i] for i in group],
+                time.time() * 1e3,
+            )
             now = time.perf_counter()
             publish_s += now - publish_started
             publish_after_ms.append((now - started) * 1000.0)
         return publish_s
-
-    @staticmethod
-    def _state(
-        slot: RobotSlot, t_s: float, arrays: tuple[np.ndarray, ...], t_server_ms: float
-    ) -> dict[str, Any]:
-        """The ``state`` message of one robot (`contract.StateMessage`, docs/protocol.md):
-        its time t_s in [s] and its arrays as `World.state_rows` gives them; t_server_ms is
-        the wall clock in [ms] when it is published."""
-        progress = slot.progress
-        return {
-            "type": "state",
-            "robot_id": slot.robot_id,
-            "state": slot.state,
-            "task": slot.task,
-            "episode_id": slot.episode_id,
-            "t_s": t_s,
-            "seq": slot.last_seq,
-            "t_client": slot.last_client_t,
-            "t_server": t_server_ms,
-            **dict(zip(STATE_ARRAYS, arrays, strict=True)),
-            "subtasks_done": progress.done if progress else [],
-            "success": bool(progress.success) if progress else False,
-            "rejected": slot.rejected,
-            "error": slot.last_error,
-        }
 
     # ------------------------------------------------------------------ robots
 

@@ -77,9 +77,17 @@ class Scene:
         object_names: names of the rows of frame.object_pos.
     """
 
-    def __init__(self, frame: RobotFrame, object_names: tuple[str, ...]) -> None:
+    def __init__(
+        self,
+        frame: RobotFrame,
+        object_names: tuple[str, ...],
+        index: dict[str, int] | None = None,
+    ) -> None:
         self.frame = frame
-        self._index = {name: i for i, name in enumerate(object_names)}
+        # ``index``: object name → row, when the caller keeps one for many frames.
+        self._index = {name: i for i, name in enumerate(object_names)} if index is None else index
+        # A task asks the same grasp question for its subtasks and for success.
+        self._held_by: dict[tuple[str, str], bool] = {}
 
     def pos(self, name: str) -> np.ndarray:
         """(3,) position of object `name` in [m]."""
@@ -99,12 +107,19 @@ class Scene:
         The object must sit near the grasp point and the jaw gap must match one of the
         object's horizontal widths, so an empty closed gripper or an open one do not count.
         """
+        key = (name, arm)
+        held = self._held_by.get(key)
+        if held is None:
+            held = self._held_by[key] = self._grasped(name, ARMS.index(arm))
+        return held
+
+    def _grasped(self, name: str, a: int) -> bool:
         obj = workcell.OBJECTS_BY_NAME[name]
-        a = ARMS.index(arm)
         reach_m = max(obj.half_size) + 0.015
-        if np.linalg.norm(self.pos(name) - self.frame.ee_pos[a]) > reach_m:
+        offset = self.pos(name) - self.frame.ee_pos[a]
+        if float(offset @ offset) > reach_m * reach_m:
             return False
-        gap_m = 2.0 * FINGER_TRAVEL_M * self.frame.gripper[a]
+        gap_m = 2.0 * FINGER_TRAVEL_M * float(self.frame.gripper[a])
         widest = 2.0 * max(obj.half_size[0], obj.half_size[1])
         # Pads sink a few mm into round objects (soft 10 ms contacts), so the lower bound is
         # loose; half the width still tells a grasp from an empty closed jaw (gap ~0).
@@ -196,13 +211,14 @@ class TaskProgress:
     def __init__(self, task: Task, object_names: tuple[str, ...]) -> None:
         self.task = task
         self.object_names = object_names
+        self._index = {name: i for i, name in enumerate(object_names)}
         self.done = np.zeros(len(task.subtasks), dtype=bool)
         self.completed: list[tuple[str, float]] = []
         self.success = False
 
     def update(self, frame: RobotFrame) -> list[str]:
         """Feed one frame; returns the subtasks that completed in it, in order."""
-        scene = Scene(frame, self.object_names)
+        scene = Scene(frame, self.object_names, self._index)
         holds = self.task.subtask_conditions(scene)
         newly: list[str] = []
         for k, name in enumerate(self.task.subtasks):

@@ -258,6 +258,20 @@ def _kill_and_check_recovery(stack: RunningStack, pid: int, name: str) -> None:
         _leave(tutor)
 
 
+def test_up_serves_a_healthy_stack_at_the_url_it_prints(stack: RunningStack) -> None:
+    """Once ``dfactory up`` says Ctrl-C stops it, the factory is whole: health ok, both
+    robots online, a worker, the printed admin password signs in; the fixture's SIGINT
+    then checks the exit status and that no child outlives the stack."""
+    assert any(stack.url in line for line in stack.stdout), stack.stdout
+    report = _health(stack)
+    assert report["status"] == "ok", report
+    components = report["components"]
+    assert components["fleet"]["detail"]["robots_online"] == 2  # type: ignore[index]
+    assert components["workers"]["detail"]["workers"]  # type: ignore[index]
+    _admin(stack).close()  # signs in with the printed password
+    assert len(stack.descendants()) >= 4, "redis, api, worker and fleet run as children"
+
+
 def test_secrets_are_generated_private_and_never_printed(stack: RunningStack) -> None:
     var = stack.root / "var"
     for name in ("secret_key", "redis_password"):

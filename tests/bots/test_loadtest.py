@@ -150,8 +150,9 @@ def test_a_short_load_test_loses_nothing(tmp_path: Path) -> None:
     once on a private stack: everything the bots did is stored, and the report says so."""
     out = tmp_path / "report"
     command = [sys.executable, "-m", "cli", "loadtest", "--tutors", "3"]
-    command += ["--labelers", "2", "--supervisors", "1", "--minutes", "0.75", "--json"]
-    command += ["--labeler-speedup", "10", "--job-interval", "20", "--out", str(out)]
+    # Half a minute with a job round every 15 s: as the scale-out run, which asserts the same.
+    command += ["--labelers", "2", "--supervisors", "1", "--minutes", "0.5", "--json"]
+    command += ["--labeler-speedup", "10", "--job-interval", "15", "--out", str(out)]
     env = {k: v for k, v in os.environ.items() if not k.startswith("DFACTORY_")}
     proc = subprocess.run(command, capture_output=True, text=True, timeout=240, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]

@@ -23,14 +23,24 @@ def viewer(settings: Settings, redis_client: redis.Redis) -> Iterator[str]:
         yield url
 
 
-@pytest.fixture()
-def browser() -> Iterator[Browser]:
+@pytest.fixture(scope="package")
+def chromium() -> Iterator[Browser]:
+    """One Chromium for the browser tests: launching it costs about a second per test."""
     if not Path(CHROMIUM).exists():
         pytest.skip(f"{CHROMIUM} is missing: install Debian's chromium (make test does)")
     with sync_playwright() as playwright:
         launched = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         yield launched
         launched.close()
+
+
+@pytest.fixture()
+def browser(chromium: Browser) -> Iterator[Browser]:
+    """The shared Chromium; every context a test opens (its cookies, storage, pages) is
+    closed after it, so each test starts as on a fresh browser."""
+    yield chromium
+    for context in chromium.contexts:
+        context.close()
 
 
 @pytest.fixture()

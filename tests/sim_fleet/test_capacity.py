@@ -10,16 +10,16 @@ from backend.stack import fleet_layout
 from sim_fleet.capacity import plan_fleet
 
 # (robots, probe µs, cores, control Hz) -> (robots per shard, driven per core, real-time driven)
-# with 8.5 × probe of CPU per driven robot tick and 75 % of each core planned.
+# with 7.5 × probe of CPU per driven robot tick and 75 % of each core planned.
 CASES = [
-    ((100, 8.0, 2, 100.0), ((100,), 110, 100)),
-    ((100, 22.0, 2, 100.0), ((50, 50), 40, 80)),
-    ((100, 39.0, 2, 100.0), ((50, 50), 22, 44)),
-    ((100, 22.0, 16, 100.0), ((34, 33, 33), 40, 100)),
-    ((100, 39.0, 16, 50.0), ((34, 33, 33), 45, 100)),
-    ((200, 8.0, 16, 100.0), ((100, 100), 110, 200)),
+    ((100, 8.0, 2, 100.0), ((100,), 125, 100)),
+    ((100, 22.0, 2, 100.0), ((50, 50), 45, 90)),
+    ((100, 39.0, 2, 100.0), ((50, 50), 25, 50)),
+    ((100, 22.0, 16, 100.0), ((34, 33, 33), 45, 100)),
+    ((100, 39.0, 16, 50.0), ((50, 50), 51, 100)),
+    ((200, 8.0, 16, 100.0), ((100, 100), 125, 200)),
     ((3, 1000.0, 8, 100.0), ((1, 1, 1), 1, 3)),
-    ((0, 8.0, 2, 100.0), ((), 110, 0)),
+    ((0, 8.0, 2, 100.0), ((), 125, 0)),
 ]
 
 
@@ -34,8 +34,8 @@ def test_the_plan_uses_as_few_shards_as_real_time_needs_and_no_more_than_the_cor
 def test_the_banner_line_says_what_was_chosen_and_why() -> None:
     line = plan_fleet(100, 22.0, 2).describe(22.0, 100.0)
     assert line.startswith("100 robots in 2 shard(s) of 50 (machine_probe_us 22.0")
-    assert "~40 driven robots at 100 Hz; 2 core(s)" in line
-    assert "up to ~80 driven at once keep real time" in line
+    assert "~45 driven robots at 100 Hz; 2 core(s)" in line
+    assert "up to ~90 driven at once keep real time" in line
     assert "keep real time" not in plan_fleet(100, 8.0, 2).describe(8.0, 100.0)
 
 

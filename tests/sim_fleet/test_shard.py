@@ -491,7 +491,7 @@ def test_an_episode_ended_while_redis_is_down_is_registered_once_it_is_back(
     server = start_redis_server(port, tmp_path / "redis")
     client = redis.Redis.from_url(f"redis://127.0.0.1:{port}/0")
     shard = Shard(client, shard=0, n_robots=1, episodes_dir=tmp_path / "episodes")
-    shard.emit_retry_s = 0.5
+    shard.episodes.emit_retry_s = 0.5
     try:
         shard.start()
         _start(client, shard, "s00-r000")
@@ -545,9 +545,9 @@ def test_an_idle_robot_rests_with_its_state_published_and_moves_once_assigned(
     _states(pubsub, 0.1)
     changed, t0 = 0, shard.world.time_s(1)
     for _ in range(ticks_per_s):
-        qpos = shard.world.datas[1].qpos.copy()
+        qpos = shard.world.data(1).qpos.copy()
         shard.step_once()
-        changed += not np.array_equal(shard.world.datas[1].qpos, qpos)
+        changed += not np.array_equal(shard.world.data(1).qpos, qpos)
     assert changed <= 1  # one settling step a second at most
     assert shard.world.time_s(1) == pytest.approx(t0 + 1.0)
     idle = _states(pubsub)
@@ -560,9 +560,9 @@ def test_an_idle_robot_rests_with_its_state_published_and_moves_once_assigned(
     time.sleep(0.01)
     moved = 0
     for _ in range(10):
-        qpos = shard.world.datas[1].qpos.copy()
+        qpos = shard.world.data(1).qpos.copy()
         shard.step_once()
-        moved += not np.array_equal(shard.world.datas[1].qpos, qpos)
+        moved += not np.array_equal(shard.world.data(1).qpos, qpos)
     driven = _states(pubsub)
     pubsub.close()
     assert moved == 10 and driven[-1]["state"] == "teleop" and driven[-1]["seq"] == 1

@@ -41,7 +41,7 @@ def test_frame_fills_every_field_with_consistent_shapes() -> None:
 def test_frame_ee_is_the_grasp_point_between_the_fingers() -> None:
     world = World(1)
     frame = world.reset(0)
-    d = world.datas[0]
+    d = world.data(0)
     for a, arm in enumerate(("left", "right")):
         pads = (d.geom(f"{arm}_pad_a").xpos + d.geom(f"{arm}_pad_b").xpos) / 2
         approach = d.site(f"{arm}_grasp").xmat.reshape(3, 3)[:, 2]
@@ -116,7 +116,7 @@ def test_resting_objects_fall_asleep_and_cost_no_contacts() -> None:
     world.reset(0, "pack_items", seed=1)
     for _ in range(25):
         world.step()
-    d = world.datas[0]
+    d = world.data(0)
     asleep = [
         d.tree_asleep[world.model.body_treeid[world.model.body(name).id]] >= 0
         for name in world.object_names
@@ -146,7 +146,7 @@ def test_a_resting_robot_holds_exactly_while_its_clock_runs_and_then_steps_on() 
     awake = world.frame(1)
     assert awake.ee_pos[0, 2] > before.ee_pos[0, 2] + 0.01 and awake.t_s == pytest.approx(0.4)
     # Poses read at a tick boundary still match qpos after the rest.
-    d = world.datas[1]
+    d = world.data(1)
     mujoco.mj_kinematics(world.model, d)
     assert np.allclose(d.site_xpos[world._site_slice], awake.ee_pos)
 
@@ -160,7 +160,8 @@ def test_frames_read_in_groups_match_each_robots_physics_state() -> None:
         for _group in world.step_in_groups([[2, 0], [3, 1]], resting={3}):
             pass
     site = world.model.site("left_grasp").id
-    for i, d in enumerate(world.datas):
+    for i in range(world.n_robots):
+        d = world.data(i)
         frame = world.frame(i)
         assert frame.t_s == d.time
         np.testing.assert_array_equal(frame.qpos, d.qpos[: len(world.joint_names)])
@@ -171,7 +172,51 @@ def test_frames_read_in_groups_match_each_robots_physics_state() -> None:
         expected *= np.sign(expected[0]) or 1.0
         np.testing.assert_allclose(frame.ee_quat[0], expected, atol=1e-12)
         assert (frame.ee_quat[:, 0] >= 0.0).all()
-    times, arrays = world.state_rows([1, 3])
-    assert times == [world.time_s(1), world.time_s(3)]
-    np.testing.assert_array_equal(arrays[0][5], world.frame(1).qpos.astype(np.float32))
-    assert all(a.flags.c_contiguous for a in arrays[1])
+    batch = world.frame_batch([1, 3])
+    assert batch.t_s.tolist() == [world.time_s(1), world.time_s(3)]
+    np.testing.assert_array_equal(batch.qpos[0], world.frame(1).qpos)
+
+
+def test_a_batch_tick_steps_each_robot_exactly_as_plain_mujoco_calls_would() -> None:
+    world = World(3, control_hz=100.0)
+    for i in range(3):
+        world.reset(i, "pick_place", seed=i)
+        world.set_pose_target(i, "left", world.frame(i).ee_pos[0] + [0.02 * i, 0.03, 0.04])
+    for _ in range(5):
+        world.step()
+    before = [world.data(i) for i in range(3)]
+    for _group in world.step_in_groups([[1], [2, 0]]):
+        pass
+    for i, d in enumerate(before):
+        after = world.data(i)
+        d.ctrl[:] = after.ctrl  # what the tick's IK commanded
+        mujoco.mj_step2(world.model, d)
+        mujoco.mj_step1(world.model, d)
+        assert d.time == after.time == world.time_s(i)
+        np.testing.assert_array_equal(d.qpos, after.qpos)
+        np.testing.assert_array_equal(d.qvel, after.qvel)
+        np.testing.assert_array_equal(d.site_xpos[world._site_slice], world.frame(i).ee_pos)
+
+
+def test_a_driven_robot_beside_resting_ones_holds_when_its_commands_stop() -> None:
+    world = World(3, control_hz=100.0)
+    for i in range(3):
+        world.reset(i, "pick_place", seed=i)
+    start = world.frame(1).ee_pos[0].copy()
+    target = start + np.array([0.0, 0.0, 0.2])
+    world.set_pose_target(1, "left", target)
+    assert not world.controller.holding[1]
+    for _ in range(30):  # 0.3 s of silence, past the 0.2 s deadman
+        for _group in world.step_in_groups([[0, 1, 2]], resting={0, 2}):
+            pass
+    held = world.frame(1)
+    # The deadman took the target back to where the arm was when the silence ran out.
+    assert world.controller.holding[1]
+    assert held.ee_pos[0, 2] > start[2] + 0.01
+    assert not np.allclose(held.target_pos[0], target)
+    stopped = held.ee_pos[0].copy()
+    for _ in range(20):
+        for _group in world.step_in_groups([[0, 1, 2]], resting={0, 2}):
+            pass
+    assert np.linalg.norm(world.frame(1).ee_pos[0] - stopped) < 0.01  # it holds
+    assert world.frame(0).t_s == pytest.approx(0.5) and world.frame(2).t_s == pytest.approx(0.5)

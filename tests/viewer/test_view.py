@@ -38,7 +38,7 @@ def _top_points(model: mujoco.MjModel, data: mujoco.MjData, geom: int) -> list[n
 
 def test_the_operator_camera_sees_every_object_any_task_lays_out() -> None:
     world = World(1)
-    model, data = world.model, world.datas[0]
+    model = world.model
     camera = np.array(OPERATOR.position)
     axis = np.array(OPERATOR.look_at) - camera
     axis /= np.linalg.norm(axis)
@@ -46,6 +46,7 @@ def test_the_operator_camera_sees_every_object_any_task_lays_out() -> None:
     for task in list_tasks():
         for seed in range(30):
             world.reset(0, task.name, seed)
+            data = world.data(0)
             for name in get_task(task.name).layout(np.random.default_rng(seed)):
                 geom = model.geom(name).id
                 for point in _top_points(model, data, geom):

@@ -110,3 +110,123 @@ def test_simulated_arm_settles_within_2_mm_of_its_target() -> None:
     frame = drive(world, arm=1, pos=target, gripper=1.0, ticks=75)
     assert np.linalg.norm(frame.ee_pos[1] - target) < 0.002
     assert np.linalg.norm(ik.orientation_error(DOWN, frame.ee_quat[1])) < 0.01
+
+
+# Reference formulas: the plain numpy versions the batched IK must reproduce.
+def _ref_quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def _ref_quat_to_rotvec(q: np.ndarray) -> np.ndarray:
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+    q = np.where(q[..., :1] < 0.0, -q, q)
+    v = q[..., 1:]
+    sin_half = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(sin_half, q[..., :1])
+    return v * np.where(sin_half > 1e-9, angle / np.maximum(sin_half, 1e-12), 2.0)
+
+
+def _ref_orientation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
+    return _ref_quat_to_rotvec(_ref_quat_multiply(target, current * [1.0, -1.0, -1.0, -1.0]))
+
+
+def _ref_hinge_jacobian(axes: np.ndarray, anchors: np.ndarray, point: np.ndarray) -> np.ndarray:
+    linear = np.cross(axes, point[..., None, :] - anchors)
+    return np.swapaxes(np.concatenate([linear, axes], axis=-1), -1, -2)
+
+
+def _ref_dls_step(jac: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
+    jjt = jac @ np.swapaxes(jac, -1, -2) + damping**2 * np.eye(jac.shape[-2])
+    return (np.swapaxes(jac, -1, -2) @ np.linalg.solve(jjt, err[..., None]))[..., 0]
+
+
+def _ref_limit_joint_step(dq: np.ndarray, max_step: np.ndarray) -> np.ndarray:
+    ratio = np.max(np.abs(dq) / max_step, axis=-1, keepdims=True)
+    return dq / np.maximum(ratio, 1.0)
+
+
+def _ref_ik_joint_update(q_cmd, q_meas, jac, ee_pos, ee_quat, target_pos, target_quat,
+                         lower, upper, max_step, damping, iterations):  # fmt: skip
+    base_err = np.concatenate(
+        [target_pos - ee_pos, _ref_orientation_error(target_quat, ee_quat)], axis=-1
+    )
+    q_new = q_cmd
+    for _ in range(iterations):
+        err = base_err - (jac @ (q_new - q_meas)[..., None])[..., 0]
+        q_trial = q_new + _ref_dls_step(jac, err, damping)
+        q_new = np.clip(q_cmd + _ref_limit_joint_step(q_trial - q_cmd, max_step), lower, upper)
+    return q_new, base_err - (jac @ (q_new - q_meas)[..., None])[..., 0]
+
+
+def _near(a: np.ndarray, b: np.ndarray, quats: int) -> np.ndarray:
+    """(quats, 4) unit quaternions within small rotations of b, some with the sign flipped."""
+    del a
+    tiny = RNG.normal(size=(quats, 3)) * RNG.choice([0.0, 1e-12, 1e-9, 1e-6, 0.3], (quats, 1))
+    near = _ref_quat_multiply(ik.rotvec_to_quat(tiny), b)
+    return near * RNG.choice([-1.0, 1.0], (quats, 1))
+
+
+def test_batched_kernels_equal_the_reference_formulas() -> None:
+    axes = RNG.normal(size=(40, 2, 6, 3))
+    anchors, point = RNG.normal(size=(40, 2, 6, 3)), RNG.normal(size=(40, 2, 3))
+    jac = ik.hinge_jacobian(axes, anchors, point)
+    np.testing.assert_allclose(jac, _ref_hinge_jacobian(axes, anchors, point), atol=1e-12)
+    current = random_quats(400)
+    target = np.concatenate([random_quats(200), _near(None, current[200:], 200)])
+    half_turns = np.array([[0.0, 1.0, 0.0, 0.0], [-0.0, 0.0, 0.6, 0.8], [1.0, 0.0, 0.0, 0.0]])
+    for q in (target, 3.0 * target, half_turns):
+        np.testing.assert_allclose(ik.quat_to_rotvec(q), _ref_quat_to_rotvec(q), atol=1e-12)
+    np.testing.assert_allclose(
+        ik.orientation_error(target, current), _ref_orientation_error(target, current), atol=1e-12
+    )
+    err = RNG.normal(size=(40, 2, 6))
+    np.testing.assert_allclose(
+        ik.dls_step(jac, err, 0.03), _ref_dls_step(jac, err, 0.03), atol=1e-12
+    )
+    max_step = np.abs(RNG.normal(size=(2, 6))) * 0.1
+    np.testing.assert_allclose(
+        ik.limit_joint_step(err, max_step), _ref_limit_joint_step(err, max_step), atol=1e-12
+    )
+
+
+@pytest.mark.parametrize("iterations", [1, 3])
+def test_ik_joint_update_equals_the_reference_on_a_fleet_batch(iterations: int) -> None:
+    world = World(6, control_hz=100.0)
+    for i in range(6):
+        world.reset(i, "pick_place", seed=i)
+    frames = [world.frame(i) for i in range(6)]
+    ee_pos = np.stack([f.ee_pos for f in frames])
+    ee_quat = np.stack([f.ee_quat for f in frames])
+    q_meas = np.stack([f.qpos[world._arm_qadr] for f in frames])
+    jac = ik.hinge_jacobian(
+        world._xaxis[:, world._arm_jnt], world._xanchor[:, world._arm_jnt], world._ee_pos
+    )
+    c = world.controller
+    args = (
+        q_meas + RNG.normal(size=q_meas.shape) * 0.01,
+        q_meas,
+        jac,
+        ee_pos,
+        ee_quat,
+        ee_pos + RNG.normal(size=ee_pos.shape) * 0.1,
+        _near(None, ee_quat.reshape(-1, 4), 12).reshape(6, 2, 4),
+        c.joint_lower,
+        c.joint_upper,
+        c.max_step,
+        0.03,
+        iterations,
+    )
+    q_new, residual = ik.ik_joint_update(*args)
+    q_ref, residual_ref = _ref_ik_joint_update(*args)
+    np.testing.assert_allclose(q_new, q_ref, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(residual, residual_ref, atol=1e-12, rtol=0)

@@ -53,7 +53,7 @@ def test_arm_links_never_collide_even_when_the_arms_cross() -> None:
     )
     for _ in range(50):
         world.step()
-    d = world.datas[0]
+    d = world.data(0)
     robot_bodies = {world.model.body(f"{a}_{b}").id for a in ARMS for b in ("upper_arm", "forearm")}
     touching = {
         int(world.model.geom_bodyid[g]) for c in d.contact[: d.ncon] for g in (c.geom1, c.geom2)
