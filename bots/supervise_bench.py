@@ -96,18 +96,24 @@ class AlertWatcher:
         self.client.close()
 
     def _run(self) -> None:
-        while not self._stop.wait(ALERT_POLL_S):
-            try:
-                res = self.client.get("/api/alerts", params={"open": "true", "limit": 500})
-                res.raise_for_status()
-            except httpx.HTTPError as exc:
-                self.errors.append(f"alert poll: {exc}")
-                continue
-            seen_at = time.time()
-            for alert in res.json()["items"]:
-                if alert["id"] not in self.latency_ms:
-                    raised = _as_epoch_s(alert["raised_at"])
-                    self.latency_ms[alert["id"]] = (seen_at - raised) * 1e3
+        while True:
+            self._poll()
+            if self._stop.wait(ALERT_POLL_S):
+                return
+
+    def _poll(self) -> None:
+        """One poll: time every alert it lists for the first time."""
+        try:
+            res = self.client.get("/api/alerts", params={"open": "true", "limit": 500})
+            res.raise_for_status()
+        except httpx.HTTPError as exc:
+            self.errors.append(f"alert poll: {exc}")
+            return
+        seen_at = time.time()
+        for alert in res.json()["items"]:
+            if alert["id"] not in self.latency_ms:
+                raised = _as_epoch_s(alert["raised_at"])
+                self.latency_ms[alert["id"]] = (seen_at - raised) * 1e3
 
 
 class RunnerStatsSampler(HeartbeatSampler):
@@ -247,28 +253,29 @@ def run_supervise_benchmark(
             credentials = accounts.mint_tokens(stack.database_url, usernames, SUPERVISOR_TOKEN_NAME)
             pilot = start_pilot(stack)
             headers = {"Authorization": f"Bearer {token}"}
-            with httpx.Client(base_url=stack.url, headers=headers, timeout=30.0) as client:
-                ids: list[str] = []
-                for policy_id, count in ((random_id, stalled), (expert_id, robots - stalled)):
-                    if count:
-                        res = client.post(
-                            f"/api/policies/{policy_id}/deploy", json={"count": count}
-                        )
-                        res.raise_for_status()
-                        ids += res.json()["robots"]
-                if not wait_until(lambda: driven_robots(client) == set(ids), DRIVEN_TIMEOUT_S):
-                    raise RuntimeError(f"the runner did not drive the robots: {stack.log('pilot')}")
-            since = _last_event_id(stack.redis_url)
-            cpu_before = cpu_seconds(pilot.pid)
-            wall_before = time.monotonic()
-            with (
-                RunnerStatsSampler(stack.redis_url) as sampler,
-                AlertWatcher(stack.url, token) as watcher,
-            ):
-                reports = asyncio.run(
-                    run_supervisors(stack.url, credentials, duration_s=seconds, until=until)
-                )
-            wall_s = time.monotonic() - wall_before
+            # Watching from before the deploy: an alert raised while the runner starts, and
+            # answered by a bot at its first poll, is still seen (and timed) when listed.
+            with AlertWatcher(stack.url, token) as watcher:
+                with httpx.Client(base_url=stack.url, headers=headers, timeout=30.0) as client:
+                    ids: list[str] = []
+                    for policy_id, count in ((random_id, stalled), (expert_id, robots - stalled)):
+                        if count:
+                            res = client.post(
+                                f"/api/policies/{policy_id}/deploy", json={"count": count}
+                            )
+                            res.raise_for_status()
+                            ids += res.json()["robots"]
+                    if not wait_until(lambda: driven_robots(client) == set(ids), DRIVEN_TIMEOUT_S):
+                        log = stack.log("pilot")
+                        raise RuntimeError(f"the runner did not drive the robots: {log}")
+                since = _last_event_id(stack.redis_url)
+                cpu_before = cpu_seconds(pilot.pid)
+                wall_before = time.monotonic()
+                with RunnerStatsSampler(stack.redis_url) as sampler:
+                    reports = asyncio.run(
+                        run_supervisors(stack.url, credentials, duration_s=seconds, until=until)
+                    )
+                wall_s = time.monotonic() - wall_before
             runner_cores = (cpu_seconds(pilot.pid) - cpu_before) / wall_s
             errors += watcher.errors
             started, finished = _episode_events(stack.redis_url, since)
