@@ -27,7 +27,12 @@ from mujoco import batch as mj_batch
 
 from sim_fleet.frames import ARMS, FrameBatch, RobotFrame
 from sim_fleet.robot import ik, model, workcell
-from sim_fleet.robot.commands import RobotCommand, parse_command, validate_command
+from sim_fleet.robot.commands import (
+    RobotCommand,
+    TargetBatch,
+    parse_command,
+    validate_command,
+)
 from sim_fleet.robot.controller import ControllerConfig, FleetController
 from sim_fleet.tasks import Task, get_task
 
@@ -256,6 +261,22 @@ class World:
         else:
             checked = parse_command(command)
         self.controller.apply(i, checked, float(self._time[i]))
+
+    def apply_targets(self, rows: Sequence[int], batch: TargetBatch) -> np.ndarray:
+        """Hand already validated targets to the robots ``rows`` at once, as `apply_command`
+        hands each command (`FleetController.apply_targets`).
+
+        Args:
+            rows: (m,) distinct robot indexes, one per command of `batch`.
+            batch: the commands (`sim_fleet.robot.commands.parse_target_batch`).
+
+        Returns:
+            (m,) the robots' times in [s] when they took the commands.
+        """
+        index = np.asarray(rows, dtype=np.intp)
+        t_s = self._time[index]  # a copy: the next tick moves the clocks on
+        self.controller.apply_targets(index, batch, t_s)
+        return t_s
 
     def set_pose_target(
         self, i: int, arm: int | str, pos: np.ndarray, quat: np.ndarray | None = None

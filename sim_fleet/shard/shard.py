@@ -319,9 +319,8 @@ class Shard:
                     taken[k] = (taken[k][0], taken[k][1], None)
                 continue
             rows = [taken[k][0].index for k in members]
-            t_s = [world.time_s(i) for i in rows]
-            world.controller.apply_targets(np.array(rows), batch, np.array(t_s))
-            times_s.update(zip(rows, t_s, strict=True))
+            t_s = world.apply_targets(rows, batch)
+            times_s.update(zip(rows, t_s.tolist(), strict=True))
         for slot, payload, seq_t in taken:
             if seq_t is None:
                 self._apply_command(slot, payload, arrived_s)
