@@ -154,6 +154,9 @@ def run_fleet_benchmark(
     return {
         **result,
         "overhead_vs_bare_physics": round(result["cpu_us_per_robot_tick"] / bare_us, 2),
+        # The same split in two: the physics as it ran, and the software around it.
+        "physics_in_run_vs_bare": round(result["physics_in_run_us_per_robot_step"] / bare_us, 2),
+        "non_physics_vs_bare_physics": round(result["non_physics_us_per_robot_tick"] / bare_us, 2),
         "machine_probe_us": [probe_before, probe_after],
     }
 
@@ -228,6 +231,17 @@ def _combine(per_shard: list[dict[str, Any]]) -> dict[str, Any]:
         "mujoco_us_per_robot_step": round(
             float(np.mean([r["mujoco_us_per_robot_step"] for r in per_shard])), 2
         ),
+        "physics_in_run_us_per_robot_step": round(
+            float(np.mean([r["physics_in_run_us_per_robot_step"] for r in per_shard])), 2
+        ),
+        "non_physics_us_per_robot_tick": round(
+            sum(
+                r["non_physics_us_per_robot_tick"] * n
+                for r, n in zip(per_shard, ticks, strict=True)
+            )
+            / max(sum(ticks), 1),
+            2,
+        ),
         "control_hz": per_shard[0]["control_hz"],
         "per_shard": per_shard,
     }
@@ -280,9 +294,13 @@ def _measure(
         barrier.wait()
     start_tick, wall0, cpu0 = shard.tick, time.perf_counter(), time.process_time()
     recorder_cpu0 = cpu_seconds(recorder_pid)
+    shard.world.time_physics = True
+    physics0 = shard.world.physics_cpu_s, shard.world.physics_robot_steps
     shard.run(max_ticks=shard.tick + ticks)
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     recorder_cpu = cpu_seconds(recorder_pid) - recorder_cpu0
+    physics_cpu = shard.world.physics_cpu_s - physics0[0]
+    physics_steps = shard.world.physics_robot_steps - physics0[1]
     recording = all(slot.recorder is not None for slot in driven)
     applied = sum(max(slot.last_seq, 0) for slot in driven)
     feeder.terminate()
@@ -292,6 +310,8 @@ def _measure(
     ticks_run = shard.tick - start_tick
     tick_ms = np.asarray(shard.tick_ms)
     sim_s = ticks_run * shard.period_s
+    robot_ticks = max(total * ticks_run, 1)
+    cpu_us_per_robot_tick = (cpu + recorder_cpu) / robot_ticks * 1e6
     return {
         "robots": robots,
         "idle_robots": idle,
@@ -305,10 +325,17 @@ def _measure(
         "cpu_cores_recorder": round(recorder_cpu / wall, 3),
         # All shard and recorder CPU per robot per control tick [µs]; divided by the probe's
         # bare step it travels between machines (``overhead_vs_bare_physics``).
-        "cpu_us_per_robot_tick": round((cpu + recorder_cpu) / max(total * ticks_run, 1) * 1e6, 2),
+        "cpu_us_per_robot_tick": round(cpu_us_per_robot_tick, 2),
         # MuJoCo alone on the shard's own robots (their contacts, their memory), timed after
-        # the run: the floor under cpu_us_per_robot_tick; the rest is Python and I/O.
+        # the run in a tight loop.
         "mujoco_us_per_robot_step": physics_us,
+        # MuJoCo's CPU inside the run's ticks per robot step: dearer than the tight loop,
+        # as each tick starts with caches the sleep before it left cold. The rest of
+        # cpu_us_per_robot_tick is the software around the physics (Python, I/O, recorder).
+        "physics_in_run_us_per_robot_step": round(physics_cpu / max(physics_steps, 1) * 1e6, 2),
+        "non_physics_us_per_robot_tick": round(
+            cpu_us_per_robot_tick - physics_cpu / robot_ticks * 1e6, 2
+        ),
         "physics_steps_per_s": round(total * ticks_run * shard.world.substeps / wall, 1),
         "physics_timestep_ms": round(float(shard.world.model.opt.timestep) * 1000, 3),
         "control_hz": round(1.0 / shard.period_s, 3),

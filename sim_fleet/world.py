@@ -17,6 +17,7 @@ Commands from outside go through `apply_command`, which validates them first (se
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Iterator, Mapping, Sequence
 from collections.abc import Set as AbstractSet
 from typing import Any
@@ -102,6 +103,13 @@ class World:
         # Robots whose last step MuJoCo refused (`mj_batch.SimulationError`): their state is
         # what it was before that step, and `finite` reports them as unsound.
         self._failed = np.zeros(n_robots, dtype=bool)
+        # With time_physics set (a benchmark sets it), the CPU in [s] of this thread inside
+        # the physics steps, and the robot steps they made: what the physics costs as the
+        # fleet runs it, between sleeps that leave caches cold (a bare step in a tight loop
+        # is cheaper). Off by default: reading a thread's CPU clock is a system call.
+        self.time_physics = False
+        self.physics_cpu_s = 0.0
+        self.physics_robot_steps = 0
         for i in range(n_robots):
             self.reset(i)
 
@@ -354,11 +362,16 @@ class World:
     def _step(self, rows: np.ndarray) -> None:
         """One control period of physics for the robots ``rows`` (sorted int32 indexes), in
         one batch call that leaves their position and velocity stages computed."""
+        timed = self.time_physics
+        started = time.thread_time() if timed else 0.0  # the batch steps in this thread
         try:
             self._batch.step(rows, self.substeps, mujoco.mjtStage.mjSTAGE_VEL.value)
         except mj_batch.SimulationError as exc:
             # The other robots stepped on; these kept their state (see `finite`).
             self._failed[exc.ids] = True
+        if timed:
+            self.physics_cpu_s += time.thread_time() - started
+            self.physics_robot_steps += len(rows) * self.substeps
 
     def _forward(self, rows: np.ndarray, stage: int) -> None:
         """The forward stages up to ``stage`` at the current state of robots ``rows``."""
@@ -376,18 +389,21 @@ class World:
     def _gripper_opening(self, qpos: np.ndarray) -> np.ndarray:
         """(n, 2) gripper openings in [0, 1] from (n, nq) joint positions."""
         fingers = qpos[:, self._finger_qadr]
-        return np.clip(fingers.mean(axis=-1) / model.FINGER_TRAVEL_M, 0.0, 1.0)  # type: ignore[no-any-return]
+        # The mean as np.mean takes it (a sum, then / count), without its overhead.
+        opening = fingers.sum(axis=-1) / fingers.shape[-1] / model.FINGER_TRAVEL_M
+        return np.clip(opening, 0.0, 1.0, out=opening)  # type: ignore[no-any-return]
 
     def _finish_rows(self, rows: Sequence[int] | np.ndarray) -> None:
         """The batch entries derived from the state of robots ``rows``: end-effector
         quaternions (w >= 0) and gripper openings, for the rows at once (per robot, the
         Python around each conversion would cost more than the conversion)."""
         # (n, 2, 1, 4) hand quaternions times each arm's site offset (4, 4): (n, 2, 4).
-        hands = self._xquat[np.asarray(rows)[:, None], self._site_body]
+        index = np.asarray(rows)
+        hands = self._xquat[index][:, self._site_body]
         quat = (hands[:, :, None, :] @ self._site_offset)[:, :, 0]
-        quat *= np.where(quat[..., :1] < 0.0, -1.0, 1.0)
-        self._ee_quat[rows] = quat
-        self._gripper_open[rows] = self._gripper_opening(self._qpos[rows])
+        np.negative(quat, out=quat, where=quat[..., :1] < 0.0)
+        self._ee_quat[index] = quat
+        self._gripper_open[index] = self._gripper_opening(self._qpos[index])
 
     # ------------------------------------------------------------------ state
 

@@ -6,9 +6,9 @@ queue for everything else, drained by its own sender task, so one slow browser o
 skips its own states and never delays another client.
 
 Both Redis connections are asyncio protocols over RESP2 (`sim_fleet.resp`): the subscriber
-parses every complete reply in each read with hiredis, and each command is written at once
-to a ``CLIENT REPLY OFF`` connection. States are forwarded as the shard encoded them, never
-decoded here.
+parses every complete reply in each read with hiredis, and the commands of one event-loop
+pass are written together to a ``CLIENT REPLY OFF`` connection. States are forwarded as the
+shard encoded them, never decoded here.
 """
 
 from __future__ import annotations
@@ -113,6 +113,8 @@ class Hub:
         self._confirmations: dict[str, deque[asyncio.Future[None]]] = defaultdict(deque)
         self._subscriber: _RedisProtocol | None = None
         self._publisher: _RedisProtocol | None = None
+        # PUBLISH commands of this loop pass, written together by `_flush_publishes`.
+        self._pending_publishes: list[bytes] = []
         self._closing = False
         self._reconnects: set[asyncio.Task[None]] = set()
         self._last_error_log = 0.0
@@ -188,18 +190,30 @@ class Hub:
     # ------------------------------------------------------------------ publishing
 
     def publish_soon(self, channel: str, payload: bytes) -> None:
-        """Publish without waiting: the bytes are handed to the socket now, no reply comes.
+        """Publish without waiting: the bytes leave in this event-loop pass's write, no reply.
 
         Commands are latest-wins and the shard checks ownership, so no socket waits for
-        Redis: a tutor's next message is read while the last one is in flight. Writing at
-        once rather than batching to the end of the loop's pass saves a pass of latency
-        under load for one small write per command. While the publisher reconnects commands
-        are dropped, as a late one would be worthless.
+        Redis: a tutor's next message is read while the last one is in flight. The publishes
+        of one pass of the loop (the frames of every socket that were read together) go out
+        in one socket write, by a callback that runs first in the next pass: one system call
+        and one Redis read for many commands, for a wait no longer than the rest of the
+        pass, and never a timer's. While the publisher reconnects commands are dropped, as a
+        late one would be worthless.
         """
         publisher = self._publisher
         if publisher is None or publisher.transport is None:
             return
-        publisher.transport.write(resp.publish(channel.encode(), payload))
+        pending = self._pending_publishes
+        if not pending:
+            asyncio.get_running_loop().call_soon(self._flush_publishes)
+        pending.append(resp.publish(channel.encode(), payload))
+
+    def _flush_publishes(self) -> None:
+        pending, self._pending_publishes = self._pending_publishes, []
+        publisher = self._publisher
+        if publisher is None or publisher.transport is None or publisher.transport.is_closing():
+            return  # lost meanwhile: dropped like any command sent while reconnecting
+        publisher.transport.write(pending[0] if len(pending) == 1 else b"".join(pending))
 
     def _on_publisher_reply(self, reply: Any) -> None:
         # Only the handshake is answered; an error means every publish is being refused.

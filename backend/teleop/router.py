@@ -30,6 +30,7 @@ from backend.queue.matcher import release
 from backend.teleop.hub import Client
 from backend.teleop.lifetime import SocketLifetime
 from backend.teleop.schemas import ClientMessage, CommandMessage, client_message
+from backend.teleop.target_command import target_payload
 from kit.errors import DFactoryError
 from sim_fleet import bus
 
@@ -173,6 +174,10 @@ class TutorConnection(Client):
         if len(raw.encode()) > MAX_MESSAGE_BYTES:
             self.error("too_large", f"message over {MAX_MESSAGE_BYTES} bytes refused")
             return
+        # Nearly every frame is a plain ``target`` command: checked without building a model.
+        if (payload := target_payload(raw)) is not None:
+            self.relay(payload)
+            return
         try:
             message: ClientMessage = client_message.validate_json(raw)
         except ValidationError as exc:
@@ -185,7 +190,7 @@ class TutorConnection(Client):
             )
             return
         if isinstance(message, CommandMessage):
-            await self.command(message)
+            self.relay(message.model_dump(exclude_none=True, exclude={"type"}))
         elif message.type == "ping":
             self.send({"type": "pong", "t_client": message.t_client, "t_server": time.time() * 1e3})
         elif message.type == "join":
@@ -195,7 +200,8 @@ class TutorConnection(Client):
         else:
             await self.control(message)
 
-    async def command(self, message: CommandMessage) -> None:
+    def relay(self, payload: dict[str, Any]) -> None:
+        """Publish a valid command (its dump without ``type``) to the robot, if it is ours."""
         if self.robot_id is None or self.session_id is None:
             self.error("no_robot", "no robot is assigned to you; join the queue first")
             return
@@ -206,7 +212,6 @@ class TutorConnection(Client):
                 expected=f"at most {self.bucket.rate:.0f} commands per second",
             )
             return
-        payload = message.model_dump(exclude_none=True, exclude={"type"})
         payload["session"], payload["t_api"] = self.session_id, time.time()
         self.app.state.hub.publish_soon(bus.cmd_channel(self.robot_id), bus.pack(payload))
 

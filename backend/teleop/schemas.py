@@ -18,7 +18,7 @@ MAX_SEQ = 2**53 - 1
 MIN_QUATERNION_NORM = 1e-6
 
 
-def _unit_quaternions(value: list[list[float]]) -> list[list[float]]:
+def unit_quaternions(value: list[list[float]]) -> list[list[float]]:
     """Each (w, x, y, z) scaled to unit length; a zero one is refused."""
     unit = []
     for arm, quat in enumerate(value):
@@ -38,7 +38,7 @@ Vec3x2 = Annotated[
 Quat2 = Annotated[
     list[Annotated[list[float], Field(min_length=4, max_length=4)]],
     Field(min_length=2, max_length=2),
-    AfterValidator(_unit_quaternions),
+    AfterValidator(unit_quaternions),
 ]
 GripperPair = Annotated[
     list[Annotated[float, Field(ge=0.0, le=1.0)]],

@@ -1,11 +1,14 @@
 """Episode files written by a process of their own, off the shard's tick.
 
 The shard's tick only hands its recording work (episodes opened, frames, commands, events,
-images, finishes) to `RecorderProcess`, which sends each tick's work to a child process as
-one message; the child writes the MCAP files with `EpisodeRecorder`, keeps each episode's
-motion trace and answers every finish with the finished file. Encoding and compression never
-take the shard's CPU or GIL, and the child runs at a lower CPU priority (``RECORDER_NICE``):
-recording is throughput work, a tick is latency work.
+images, finishes) to `RecorderProcess`, which sends the work of a few ticks to a child
+process as one message (an open, a finish, an abort or an image at once); the child writes
+the MCAP files with `EpisodeRecorder`, keeps each episode's motion trace and answers every
+finish with the finished file. Frame encoding and compression never take the shard's CPU
+or GIL, and the child runs at a lower CPU priority (``RECORDER_NICE``): recording is
+throughput work, a tick is latency work. A command's JSON is the one thing encoded in the
+shard: it costs what pickling the command's dict for the child costs there, and spares the
+child unpickling that dict.
 
 Order and durability are those of recording in the shard: writes reach the child in the
 order they were made, and an episode's file is finished (fsync, rename) only after all of
@@ -35,7 +38,12 @@ import numpy as np
 
 from sim_fleet.episode_stats import MotionTrace
 from sim_fleet.frames import FrameBatch
-from sim_fleet.recording.recorder import EpisodeRecorder, RecordedFile, check_event_kind
+from sim_fleet.recording.recorder import (
+    EpisodeRecorder,
+    RecordedFile,
+    check_event_kind,
+    command_message,
+)
 
 log = logging.getLogger("dfactory.fleet")
 
@@ -44,8 +52,12 @@ log = logging.getLogger("dfactory.fleet")
 RECORDER_NICE = 10
 # Ticks of work waiting to be sent to the child (5 s at 100 Hz) before a tick waits.
 MAX_BACKLOG_TICKS = 500
-# Writes a tick may hold back for the next one's hand-off (`RecorderProcess.send_tick`).
-_DEFERRABLE = frozenset({"command", "event"})
+# Writes ticks may hold back for a later hand-off (`RecorderProcess.send_tick`), and for how
+# many ticks at most (50 ms at 100 Hz): each hand-off wakes the sender thread and the child,
+# and a child woken less often does more work per wake-up, with its caches warm. The child's
+# chunks hold far more than that in memory anyway (`EpisodeRecorder`'s chunk age).
+_DEFERRABLE = frozenset({"frames", "commands", "command", "event"})
+HANDOFF_EVERY_TICKS = 5
 START_TIMEOUT_S = 60.0
 
 
@@ -89,7 +101,7 @@ class RecorderProcess:
         self.episodes_dir = Path(episodes_dir)
         self._args = (str(self.episodes_dir), list(joint_names), list(object_names), nice)
         self._ops: list[tuple[Any, ...]] = []
-        self._deferred = False  # this tick's writes wait for the next tick's hand-off
+        self._held_ticks = 0  # ticks whose writes wait for a later hand-off
         self._outbox: queue.Queue[list[tuple[Any, ...]] | None] = queue.Queue(MAX_BACKLOG_TICKS)
         self._finishing: dict[str, Future[FinishedEpisode]] = {}
         self._lock = threading.Lock()
@@ -166,19 +178,25 @@ class RecorderProcess:
             self._ops.append(("frames", list(episode_ids), frames))
 
     def send_tick(self, flush: bool = False) -> None:
-        """Hand this tick's work to the sender; waits only while MAX_BACKLOG_TICKS are queued.
+        """Hand the work of this tick and the ones held before it to the sender; waits only
+        while MAX_BACKLOG_TICKS are queued.
 
-        A tick that only wrote commands and events (every other tick at 100 Hz control,
-        between frame ticks) is sent with the next one: each hand-off wakes the sender and
-        costs a pickling of its own, and those writes are not waited for. ``flush`` sends
-        whatever is queued."""
+        Frames, commands and events are held for up to HANDOFF_EVERY_TICKS ticks and sent
+        together: each hand-off wakes the sender and the child and costs a pickling of its
+        own, and nobody waits for those writes. Anything else (an episode opened, finished
+        or aborted, an image) goes at once, with what was held before it, in order.
+        ``flush`` sends whatever is queued."""
         if not self._ops or self._dead is not None:
             self._ops = []
             return
-        if not (flush or self._deferred) and all(op[0] in _DEFERRABLE for op in self._ops):
-            self._deferred = True
+        if (
+            not flush
+            and self._held_ticks < HANDOFF_EVERY_TICKS - 1
+            and all(op[0] in _DEFERRABLE for op in self._ops)
+        ):
+            self._held_ticks += 1
             return
-        self._deferred = False
+        self._held_ticks = 0
         ops, self._ops = self._ops, []
         while self._dead is None:
             with contextlib.suppress(queue.Full):
@@ -187,6 +205,15 @@ class RecorderProcess:
 
     def _queue(self, op: tuple[Any, ...]) -> None:
         self._ops.append(op)
+
+    def _queue_command(self, episode_id: str, t_s: float, seq: int, message: bytes) -> None:
+        # Commands in a row, of any episodes, travel as one list of plain tuples: the child
+        # unpickles bytes, not the payloads' dicts, and takes one op for the lot.
+        ops = self._ops
+        if ops and ops[-1][0] == "commands":
+            ops[-1][1].append((episode_id, t_s, seq, message))
+        else:
+            ops.append(("commands", [(episode_id, t_s, seq, message)]))
 
     def _finish(self, episode_id: str, outcome: str | None) -> Future[FinishedEpisode]:
         done: Future[FinishedEpisode] = Future()
@@ -265,9 +292,16 @@ class RemoteEpisode:
         arrival_time_s: float,
         payload: Mapping[str, Any],
     ) -> None:
-        self._recorder._queue(
-            ("command", self.episode_id, t_s, seq, session, arrival_time_s, payload)
-        )
+        """Queue a command (see `EpisodeRecorder.write_command`), encoded now: its JSON costs
+        this process about what pickling the payload's dict for the child would."""
+        try:
+            message = command_message(t_s, seq, session, arrival_time_s, payload)
+        except TypeError:  # not JSON: the child fails it and reports it, as any write
+            self._recorder._queue(
+                ("command", self.episode_id, t_s, seq, session, arrival_time_s, payload)
+            )
+            return
+        self._recorder._queue_command(self.episode_id, t_s, seq, message)
 
     def write_event(self, t_s: float, kind: str, data: Mapping[str, Any]) -> None:
         check_event_kind(kind)  # now, where the caller sees it, not when the child gets it
@@ -324,6 +358,9 @@ class _EpisodeWriter:
 
     def apply(self, op: tuple[Any, ...]) -> None:
         kind, key = op[0], op[1]
+        if kind == "commands":
+            self._commands(key)
+            return
         try:
             if kind == "frames":
                 self._frames(key, op[2])
@@ -349,6 +386,19 @@ class _EpisodeWriter:
         except Exception as exc:  # one episode's failure must not stop the others
             log.exception("recording %s for episode %s failed", kind, key)
             self.replies.send(("error", key if isinstance(key, str) else "?", str(exc)))
+
+    def _commands(self, rows: list[tuple[str, float, int, bytes]]) -> None:
+        """Encoded commands (`RecorderProcess._queue_command`), each written in turn."""
+        episodes = self.episodes
+        for episode_id, t_s, seq, message in rows:
+            entry = episodes.get(episode_id)
+            if entry is None:
+                continue  # its open failed, and that was reported
+            try:
+                entry[0].write_command_message(t_s, seq, message)
+            except Exception as exc:  # one episode's failure must not stop the others
+                log.exception("recording command for episode %s failed", episode_id)
+                self.replies.send(("error", episode_id, str(exc)))
 
     def _frames(self, episode_ids: list[str], frames: FrameBatch) -> None:
         """One frame per episode, all encoded at once (`EpisodeRecorder.write_frames`); one

@@ -89,6 +89,24 @@ def metadata_strings(metadata: Mapping[str, Any]) -> dict[str, str]:
     return out
 
 
+def command_message(
+    t_s: float, seq: int, session: str, arrival_time_s: float, payload: Mapping[str, Any]
+) -> bytes:
+    """The ``/commands`` message of `EpisodeRecorder.write_command` (JSON).
+
+    Raises:
+        TypeError: if ``payload`` is not JSON-serializable (``orjson.JSONEncodeError``).
+    """
+    message = {
+        "t_s": t_s,
+        "seq": seq,
+        "session": session,
+        "arrival_time_s": arrival_time_s,
+        "payload": payload,
+    }
+    return orjson.dumps(message, option=_NUMPY)
+
+
 def check_event_kind(kind: str) -> None:
     """Raises ValueError unless ``kind`` is an event kind `EpisodeRecorder.write_event` records."""
     if kind not in ch.EVENT_TOPICS:
@@ -279,15 +297,17 @@ class EpisodeRecorder:
             data, width, starts = group.messages.tobytes(), group.messages.shape[1], group.starts
             for k, row in enumerate(rows.tolist()):
                 recorder, log_time, t = recorders[row], stamps[row], times[row]
-                recorder._writer.add_message_records(
+                writer = recorder._writer
+                writer.add_message_records(
                     data[k * width : (k + 1) * width], channels, log_time, starts
                 )
                 recorder.frame_count += 1
                 if recorder._first_t_s is None:
                     recorder._first_t_s = t
                 recorder._last_t_s = t
-                try:
-                    recorder._after_write(log_time)
+                try:  # `_after_write`, inlined: this loop runs for every robot's frame
+                    if writer.close_chunk_if_due(log_time, recorder._chunk_age_limit_ns):
+                        recorder._chunk_age_limit_ns = recorder._next_chunk_age_limit()
                 except Exception as exc:  # this file's chunk; the other rows go on
                     failed[row] = exc
         return failed
@@ -309,16 +329,20 @@ class EpisodeRecorder:
             payload: the command as applied (JSON-serializable; numpy arrays allowed).
         """
         self._check_open()
+        data = command_message(t_s, seq, session, arrival_time_s, payload)
+        self.write_command_message(t_s, seq, data)
+
+    def write_command_message(self, t_s: float, seq: int, message: bytes) -> None:
+        """`write_command` of a command already encoded by `command_message`: the same bytes.
+
+        Args:
+            t_s: the ``t_s`` the message was encoded with, in [s].
+            seq: its ``seq``.
+            message: ``command_message(t_s, seq, ...)``.
+        """
+        self._check_open()
         log_time = self._start_ns + round(t_s * 1e9)
-        message = {
-            "t_s": t_s,
-            "seq": seq,
-            "session": session,
-            "arrival_time_s": arrival_time_s,
-            "payload": payload,
-        }
-        data = orjson.dumps(message, option=_NUMPY)
-        self._writer.add_message(self._commands, log_time, data, log_time, seq & 0xFFFFFFFF)
+        self._writer.add_message(self._commands, log_time, message, log_time, seq & 0xFFFFFFFF)
         self._after_write(log_time)
 
     def write_event(self, t_s: float, kind: str, data: Mapping[str, Any]) -> None:

@@ -11,6 +11,7 @@ import time
 from collections.abc import Iterable, Sequence
 from typing import Any
 
+import msgpack
 import redis
 
 from sim_fleet import bus
@@ -62,21 +63,37 @@ def command_socket(client: redis.Redis, shard: int) -> PubSubSocket:
 
 
 def drain_commands(
-    socket: PubSubSocket, robot_ids: Iterable[str] | dict[str, Any], hinted: set[str]
+    socket: PubSubSocket,
+    robot_ids: Iterable[str] | dict[str, Any],
+    hinted: set[str],
+    channels: dict[bytes, tuple[str, bool]] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """The latest command of each robot since the last drain (latest wins); the robots whose
-    control stream was hinted are added to ``hinted``. Undecodable commands are dropped."""
+    control stream was hinted are added to ``hinted``. Undecodable commands are dropped.
+
+    ``channels`` caches, per channel of one of ``robot_ids``, its robot id and whether it
+    is a control hint: the caller keeps it from one drain to the next."""
     latest: dict[str, dict[str, Any]] = {}
+    known = {} if channels is None else channels
+    unpackb = msgpack.unpackb
     for channel, data in socket.drain():
-        rid = channel.decode().split(":")[1]
-        if channel.endswith(b":ctl"):
+        seen = known.get(channel)
+        if seen is None:
+            rid = channel.decode().split(":")[1]
+            seen = (rid, channel.endswith(b":ctl"))
+            if rid in robot_ids:  # only the shard's own robots: the cache stays bounded
+                known[channel] = seen
+        rid, is_hint = seen
+        if is_hint:
             if rid in robot_ids:
                 hinted.add(rid)
             continue
         try:
-            latest[rid] = bus.unpack(data)
+            command = unpackb(data, raw=False)
         except ValueError:
             continue
+        if isinstance(command, dict):  # `bus.unpack`, without the call
+            latest[rid] = command
     return latest
 
 

@@ -63,6 +63,8 @@ def plain_target_fields(payload: dict[str, Any]) -> tuple[str, ...] | None:
 def uncertainty(payload: dict[str, Any]) -> float | None:
     """A policy command's ``uncertainty`` (the spread of its chunk), if a finite number."""
     value = payload.get("uncertainty")
+    if value is None:  # a teleop command's: no spread sent
+        return None
     if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
         return float(value)
     return None

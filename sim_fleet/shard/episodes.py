@@ -31,7 +31,7 @@ from sim_fleet.shard.host import ShardHost
 from sim_fleet.shard.outbox import emit, write_pending_event
 from sim_fleet.shard.rates import MODEL_VERSION, PILOT_SILENCE_S, PROGRESS_EVERY
 from sim_fleet.shard.slot import RobotSlot
-from sim_fleet.tasks.base import TaskProgress
+from sim_fleet.tasks.base import TaskProgress, update_progresses
 from sim_fleet.tasks.needs_help import HelpDetector
 from sim_fleet.tasks.registry import get_task
 
@@ -238,19 +238,29 @@ class Episodes:
         """
         shard = self.shard
         phase = (shard.tick // shard.record_every) % PROGRESS_EVERY
+        checked: list[RobotSlot] = []
+        progresses: list[TaskProgress] = []
         for slot in shard.slots[phase::PROGRESS_EVERY]:
             if slot.recorder is None or slot.progress is None:
                 continue
             if not finite[slot.index]:
                 continue  # `record` ends the episode
-            # The checks only read the frame; a policy robot's detector may keep it.
-            frame = self.world.frame(slot.index, copy=slot.state == "policy")
-            for name in slot.progress.update(frame):
-                slot.recorder.write_event(
-                    frame.t_s, "subtask", {"name": name, "source": "sim", "t_s": frame.t_s}
-                )
+            checked.append(slot)
+            progresses.append(slot.progress)
+        if not checked:
+            return
+        # One copy of the robots' state, checked per task in a few numpy calls; a policy
+        # robot's detector may keep its row.
+        frames = self.world.frame_batch([slot.index for slot in checked])
+        newly = update_progresses(progresses, frames)
+        times_s = frames.t_s.tolist()
+        for j, slot in enumerate(checked):
+            recorder, t_s = slot.recorder, times_s[j]
+            assert recorder is not None
+            for name in newly[j]:
+                recorder.write_event(t_s, "subtask", {"name": name, "source": "sim", "t_s": t_s})
             if slot.state == "policy":  # the policy drives (not held, not taken over)
-                self._detect_help(slot, frame)
+                self._detect_help(slot, frames.frame(j))
 
     def _detect_help(self, slot: RobotSlot, frame: RobotFrame) -> None:
         """Feed a policy robot's needs-help detector; its one alarm per episode goes out as

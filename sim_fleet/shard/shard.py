@@ -26,8 +26,8 @@ period) and how much of the physics runs before its state goes out; frames are r
 work (IK, reading the robots back), not more recording.
 
 Recording (frames, commands, events, images) is only handed to the shard's recorder process
-(`sim_fleet.recording.process`), one message per tick with a frame tick's frames as one
-batch; the files are encoded, compressed and written there, at a lower CPU priority.
+(`sim_fleet.recording.process`), one message every few ticks with a frame tick's frames as
+one batch; the files are encoded, compressed and written there, at a lower CPU priority.
 
 State goes out before control requests, detection and recording: a tutor's command → state
 latency is the wait for the next tick, the command phase and the physics of the robots
@@ -70,7 +70,7 @@ from sim_fleet.shard.rates import (
     STATE_GROUP,
     STATE_MIN_HZ,
 )
-from sim_fleet.shard.slot import RobotSlot
+from sim_fleet.shard.slot import DRIVEN_STATES, RobotSlot
 from sim_fleet.tasks.needs_help import HelpConfig
 from sim_fleet.world import World
 
@@ -122,6 +122,7 @@ class Shard:
         self._control = bus_io.ControlReader(client, shard, self.by_id)
         self._states = bus_io.StatePublisher(client)
         self._control_hinted: set[str] = set()
+        self._command_channels: dict[bytes, tuple[str, bool]] = {}
         self._commands_to_record: list[
             tuple[RemoteEpisode, float, int, str | None, float, dict[str, Any]]
         ] = []
@@ -282,7 +283,9 @@ class Shard:
 
     def _drain_commands(self) -> None:
         arrived_s = time.time()
-        latest = bus_io.drain_commands(self._commands, self.by_id, self._control_hinted)
+        latest = bus_io.drain_commands(
+            self._commands, self.by_id, self._control_hinted, self._command_channels
+        )
         self._apply_commands(latest, arrived_s)
 
     def _apply_commands(self, latest: dict[str, dict[str, Any]], arrived_s: float) -> None:
@@ -295,19 +298,24 @@ class Shard:
         taken: list[tuple[RobotSlot, dict[str, Any], tuple[int, float] | None]] = []
         times_s: dict[int, float] = {}  # robot times of the batched commands in [s]
         batches: dict[tuple[str, ...], list[int]] = {}
+        by_id = self.by_id
         for rid, payload in latest.items():
-            slot = self.by_id.get(rid)
+            slot = by_id.get(rid)
             if slot is None:
                 continue
-            fields = commands.plain_target_fields(payload)
             seq_t: tuple[int, float] | None = None
-            if fields is not None and slot.driven() and payload.get("session") == slot.session:
-                with contextlib.suppress(InvalidCommandError):  # refused one by one below
-                    seq_t = commands.seq_and_client_time(payload)
-                if seq_t is not None and seq_t[0] > slot.last_seq:
-                    batches.setdefault(fields, []).append(len(taken))
-                else:
-                    seq_t = None
+            if slot.state in DRIVEN_STATES and payload.get("session") == slot.session:
+                fields = commands.plain_target_fields(payload)
+                if fields is not None:
+                    try:
+                        seq_t = commands.seq_and_client_time(payload)
+                    except InvalidCommandError:
+                        pass  # refused one by one below, with the reason
+                    else:
+                        if seq_t[0] > slot.last_seq:
+                            batches.setdefault(fields, []).append(len(taken))
+                        else:
+                            seq_t = None
             taken.append((slot, payload, seq_t))
         world = self.world
         for fields, members in batches.items():
@@ -325,10 +333,13 @@ class Shard:
             if seq_t is None:
                 self._apply_command(slot, payload, arrived_s)
             else:
-                self._command_taken(slot, payload, *seq_t, None, arrived_s, times_s[slot.index])
+                seq, t_client = seq_t
+                self._command_taken(
+                    slot, payload, seq, t_client, None, arrived_s, times_s[slot.index]
+                )
 
     def _apply_command(self, slot: RobotSlot, payload: dict[str, Any], arrived_s: float) -> None:
-        if not slot.driven() or payload.get("session") != slot.session:
+        if slot.state not in DRIVEN_STATES or payload.get("session") != slot.session:
             slot.rejected += 1
             slot.last_error = "command for a session that does not own this robot"
             return
@@ -390,7 +401,9 @@ class Shard:
 
     def _record_commands(self) -> None:
         for recorder, t_s, seq, session, arrived_s, payload in self._commands_to_record:
-            body = {k: v for k, v in payload.items() if k != "session"}
+            # The payload less its session (a copy: cheaper than filtering key by key).
+            body = dict(payload)
+            body.pop("session", None)
             recorder.write_command(t_s, seq, session or "", arrived_s, body)
         self._commands_to_record.clear()
 
@@ -399,18 +412,23 @@ class Shard:
     def _states_due(self) -> list[int]:
         """Indexes of the robots whose state goes out this tick (see the module docstring)."""
         publish_idle = self.tick % self.idle_state_every == 0
-        fresh, owed = [], []
+        per_tick = self._state_credit_per_tick
+        fresh: list[int] = []
+        owed: list[int] = []
+        # One pass over every robot each tick: the slot's fields are read once each.
         for slot in self.slots:
-            if slot.driven():
-                slot.state_credit += self._state_credit_per_tick
+            if slot.state in DRIVEN_STATES:
+                credit = slot.state_credit + per_tick
                 if slot.fresh_command:
                     fresh.append(slot.index)
-                elif slot.state_credit >= 1.0:
+                    slot.fresh_command = False
+                elif credit >= 1.0:
                     owed.append(slot.index)
                 else:
+                    slot.state_credit = credit
                     continue
-                slot.state_credit = max(0.0, slot.state_credit - 1.0)
-                slot.fresh_command = False
+                # One publish paid, the credit never below 0.
+                slot.state_credit = credit - 1.0 if credit > 1.0 else 0.0
             elif publish_idle:
                 owed.append(slot.index)
         # A new command's state is what a tutor waits for: those robots are stepped first.
@@ -443,19 +461,28 @@ class Shard:
         groups: list[list[int]] = [
             due[k : k + STATE_GROUP] for k in range(0, len(due), STATE_GROUP)
         ]
+        published = list(groups)  # per group, the robots whose states go out after it
         rest = [i for i in range(len(self.slots)) if i not in due_set]
         rest += list(range(len(self.slots), self.world.n_robots))  # a 0-robot shard's spare
         if rest:
-            groups.append(rest)
+            if groups and len(groups[-1]) + len(rest) <= STATE_GROUP:
+                # A small shard: the rest steps with the last group, one batch call fewer a
+                # tick; those states wait for no more physics than a full group's.
+                groups[-1] = groups[-1] + rest
+            else:
+                groups.append(rest)
+                published.append([])
         publish_after_ms = self.clock.publish_after_ms
-        for group in self.world.step_in_groups(groups, self._resting()):
-            if group is rest:
+        slots = self.slots
+        steps = self.world.step_in_groups(groups, self._resting())
+        for _, rows in zip(steps, published, strict=True):
+            if not rows:
                 continue
             publish_started = time.perf_counter()
             self._states.publish_states(
-                group,
-                self.world.frame_batch(group),
-                [self.slots[i] for i in group],
+                rows,
+                self.world.frame_batch(rows),
+                [slots[i] for i in rows],
                 time.time() * 1e3,
             )
             now = time.perf_counter()

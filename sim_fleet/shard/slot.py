@@ -12,6 +12,9 @@ from sim_fleet.robot import teleop_mapping
 from sim_fleet.tasks.base import TaskProgress
 from sim_fleet.tasks.needs_help import HelpDetector
 
+# The states of a robot a session or policy drives (`RobotSlot.driven`).
+DRIVEN_STATES = frozenset(("teleop", "policy", "hold"))
+
 
 @dataclass
 class RobotSlot:
@@ -63,7 +66,7 @@ class RobotSlot:
         return bus.state_channel(self.robot_id).encode()
 
     def driven(self) -> bool:
-        return self.state in ("teleop", "policy", "hold")
+        return self.state in DRIVEN_STATES
 
     def policy_fields(self) -> dict[str, str]:
         """``policy_id`` and ``policy_version`` of a policy episode; nothing otherwise."""

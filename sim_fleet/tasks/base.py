@@ -2,24 +2,24 @@
 
 Detection reads only a `RobotFrame` (object poses, grasp points, gripper openings), so it
 works the same in the shard, on a recorded episode, or in a bot tutor that sees frames over
-the bus. `TaskProgress` latches subtask completions over an episode.
+the bus. `TaskProgress` latches subtask completions over an episode; `update_progresses`
+checks many robots' episodes at once, with the same results.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
 
-from sim_fleet.frames import ARMS, RobotFrame
+from sim_fleet.frames import ARMS, FrameBatch, RobotFrame
 from sim_fleet.robot import workcell
 from sim_fleet.robot.model import FINGER_TRAVEL_M
+from sim_fleet.tasks.scene_batch import IN_PLAY_MIN_X, SceneBatch
 
 Placement = tuple[tuple[float, float, float], tuple[float, float, float, float]]
-
-# An object this far forward of the robot is on the workcell, not parked behind it.
-_IN_PLAY_MIN_X = 0.1
 
 
 def yaw_quat(yaw_rad: float) -> tuple[float, float, float, float]:
@@ -99,7 +99,7 @@ class Scene:
 
     def in_play(self, name: str) -> bool:
         """Whether the object is out on the workcell rather than parked."""
-        return bool(self.pos(name)[0] > _IN_PLAY_MIN_X)
+        return bool(self.pos(name)[0] > IN_PLAY_MIN_X)
 
     def held_by(self, name: str, arm: str) -> bool:
         """Whether the arm's jaw is closed on the object.
@@ -116,8 +116,9 @@ class Scene:
     def _grasped(self, name: str, a: int) -> bool:
         obj = workcell.OBJECTS_BY_NAME[name]
         reach_m = max(obj.half_size) + 0.015
-        offset = self.pos(name) - self.frame.ee_pos[a]
-        if float(offset @ offset) > reach_m * reach_m:
+        # Summed left to right, as `SceneBatch.grasped` sums it.
+        x, y, z = (self.pos(name) - self.frame.ee_pos[a]).tolist()
+        if x * x + y * y + z * z > reach_m * reach_m:
             return False
         gap_m = 2.0 * FINGER_TRAVEL_M * float(self.frame.gripper[a])
         widest = 2.0 * max(obj.half_size[0], obj.half_size[1])
@@ -179,6 +180,22 @@ class Task(ABC):
     def is_success(self, scene: Scene) -> bool:
         """Whether the task is accomplished in this frame."""
 
+    def batch_checks(self, scenes: SceneBatch) -> tuple[np.ndarray, np.ndarray]:
+        """`subtask_conditions` and `is_success` of every row of ``scenes``.
+
+        Returns:
+            (n, n_subtasks) bool conditions and (n,) bool success, row j those of frame j.
+            This default asks the per-frame methods row by row; a task overrides it with
+            numpy over the rows that gives exactly the same answers.
+        """
+        holds = np.zeros((len(scenes), len(self.subtasks)), dtype=bool)
+        success = np.zeros(len(scenes), dtype=bool)
+        for j in range(len(scenes)):
+            scene = Scene(scenes.frames.frame(j), scenes.object_names, scenes.index)
+            holds[j] = self.subtask_conditions(scene)
+            success[j] = self.is_success(scene)
+        return holds, success
+
     def objects_in_play(self, scene: Scene) -> tuple[str, ...]:
         """The task's objects that are out on the workcell, in task order."""
         return tuple(name for name in self.objects if scene.in_play(name))
@@ -219,15 +236,55 @@ class TaskProgress:
     def update(self, frame: RobotFrame) -> list[str]:
         """Feed one frame; returns the subtasks that completed in it, in order."""
         scene = Scene(frame, self.object_names, self._index)
-        holds = self.task.subtask_conditions(scene)
-        newly: list[str] = []
-        for k, name in enumerate(self.task.subtasks):
-            if self.done[k] or not holds[k]:
-                continue
-            if self.task.ordered and k > 0 and not self.done[k - 1]:
-                break
-            self.done[k] = True
-            self.completed.append((name, frame.t_s))
-            newly.append(name)
+        newly = self.latch(self.task.subtask_conditions(scene), frame.t_s)
         self.success = self.task.is_success(scene)
         return newly
+
+    def latch(self, holds: Sequence[bool] | np.ndarray, t_s: float) -> list[str]:
+        """Latch the subtasks whose conditions ``holds`` (n_subtasks,) at time t_s [s];
+        returns those that completed now, in order (an ordered task's only after the one
+        before it)."""
+        newly: list[str] = []
+        done = self.done.tolist()  # read as Python bools, written to both
+        for k, name in enumerate(self.task.subtasks):
+            if done[k] or not holds[k]:
+                continue
+            if self.task.ordered and k > 0 and not done[k - 1]:
+                break
+            done[k] = self.done[k] = True
+            self.completed.append((name, t_s))
+            newly.append(name)
+        return newly
+
+
+def update_progresses(progresses: Sequence[TaskProgress], frames: FrameBatch) -> list[list[str]]:
+    """`TaskProgress.update` of many episodes at once: ``progresses[j]`` is fed row j of
+    ``frames``, with the same results; the geometry of each task's rows is checked in a
+    few numpy calls (`Task.batch_checks`) instead of per robot.
+
+    Returns:
+        The subtasks that completed in row j's frame, in order, for each row j.
+    """
+    newly: list[list[str]] = [[] for _ in progresses]
+    if not progresses:
+        return newly
+    times_s = frames.t_s.tolist()
+    # Every task is checked on every row (numpy's cost hardly grows with the rows at this
+    # size, and the tasks share the grasp and container tests); each row keeps its own.
+    scenes: dict[tuple[str, ...], SceneBatch] = {}
+    checks: dict[tuple[int, tuple[str, ...]], tuple[list[list[bool]], list[bool]]] = {}
+    for j, progress in enumerate(progresses):
+        key = (id(progress.task), progress.object_names)
+        checked = checks.get(key)
+        if checked is None:
+            names = progress.object_names
+            batch = scenes.get(names)
+            if batch is None:
+                batch = scenes[names] = SceneBatch(frames, names, progress._index)
+            holds, success = progress.task.batch_checks(batch)
+            checked = checks[key] = (holds.tolist(), success.tolist())
+        row = checked[0][j]
+        if True in row:  # nothing to latch otherwise
+            newly[j] = progress.latch(row, times_s[j])
+        progress.success = checked[1][j]
+    return newly

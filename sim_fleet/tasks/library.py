@@ -2,12 +2,26 @@
 
 from __future__ import annotations
 
+from functools import cache
 from typing import ClassVar
 
 import numpy as np
 
 from sim_fleet.robot import workcell
 from sim_fleet.tasks.base import Placement, Scene, Task, rest_height, sample_layout, yaw_quat
+from sim_fleet.tasks.scene_batch import SceneBatch
+
+
+def _columns(scenes: SceneBatch, names: tuple[str, ...]) -> np.ndarray:
+    """(len(names),) rows of ``names`` in each frame's object_pos."""
+    return _columns_of(scenes.object_names, names)
+
+
+@cache
+def _columns_of(object_names: tuple[str, ...], names: tuple[str, ...]) -> np.ndarray:
+    columns = np.array([object_names.index(name) for name in names])
+    columns.flags.writeable = False  # shared by every call
+    return columns
 
 
 class PickPlace(Task):
@@ -47,6 +61,16 @@ class PickPlace(Task):
         name = self._target(scene)
         return scene.inside(name, workcell.TOTE) and not scene.held(name)
 
+    def batch_checks(self, scenes: SceneBatch) -> tuple[np.ndarray, np.ndarray]:
+        columns = _columns(scenes, self.objects)
+        # The first object in play, else the first object (argmax of none is 0).
+        target = columns[np.argmax(scenes.in_play()[:, columns], axis=1)]
+        rows = np.arange(len(scenes))
+        held = scenes.held()[rows, target]
+        placed = scenes.inside(workcell.TOTE)[rows, target] & ~held
+        lifted = scenes.lifted(0.05)[rows, target]
+        return np.stack([held, held & lifted, placed], axis=1), placed
+
 
 class PackItems(Task):
     """Pack four items from the table into the packing box with the left gripper."""
@@ -73,6 +97,11 @@ class PackItems(Task):
 
     def is_success(self, scene: Scene) -> bool:
         return bool(np.all(self.subtask_conditions(scene)))
+
+    def batch_checks(self, scenes: SceneBatch) -> tuple[np.ndarray, np.ndarray]:
+        columns = _columns(scenes, self.objects)
+        placed = scenes.inside(workcell.PACKING_BOX)[:, columns] & ~scenes.held()[:, columns]
+        return placed, placed.all(axis=1)
 
 
 class Handover(Task):
@@ -108,3 +137,10 @@ class Handover(Task):
 
     def is_success(self, scene: Scene) -> bool:
         return scene.inside("bar", workcell.TOTE) and not scene.held("bar")
+
+    def batch_checks(self, scenes: SceneBatch) -> tuple[np.ndarray, np.ndarray]:
+        bar = scenes.index["bar"]
+        left, right = scenes.grasped()[:, bar, 0], scenes.grasped()[:, bar, 1]
+        placed = scenes.inside(workcell.TOTE)[:, bar] & ~(left | right)
+        lifted = scenes.lifted(0.05)[:, bar]
+        return np.stack([left & lifted, right & ~left, placed], axis=1), placed

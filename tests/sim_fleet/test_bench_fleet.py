@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 
 def test_bench_fleet_prints_the_shards_timing_and_the_machine_probe() -> None:
     result = subprocess.run(
@@ -27,6 +29,16 @@ def test_bench_fleet_prints_the_shards_timing_and_the_machine_probe() -> None:
     # step; a tick costs at least its own physics.
     assert 0 < report["mujoco_us_per_robot_step"] < report["cpu_us_per_robot_tick"]
     assert report["overhead_vs_bare_physics"] > 1.0
+    # Split in two: the physics as the ticks ran it (MuJoCo was timed inside them), and the
+    # software around it; together they are the whole.
+    physics_in_run = report["physics_in_run_us_per_robot_step"]
+    assert 0 < physics_in_run < report["cpu_us_per_robot_tick"]
+    assert report["non_physics_us_per_robot_tick"] == pytest.approx(
+        report["cpu_us_per_robot_tick"] - physics_in_run, abs=0.05
+    )
+    assert report["physics_in_run_vs_bare"] + report["non_physics_vs_bare_physics"] == (
+        pytest.approx(report["overhead_vs_bare_physics"], abs=0.02)
+    )
 
 
 def test_several_shards_run_at_once_and_the_fleet_sums_them() -> None:
@@ -45,3 +57,4 @@ def test_several_shards_run_at_once_and_the_fleet_sums_them() -> None:
     assert report["real_time_factor"] == min(s["real_time_factor"] for s in shards)
     assert report["cpu_cores_used"] == round(sum(s["cpu_cores_used"] for s in shards), 3)
     assert report["overhead_vs_bare_physics"] > 1.0
+    assert 0 < report["non_physics_us_per_robot_tick"] < report["cpu_us_per_robot_tick"]

@@ -15,7 +15,7 @@ import pytest
 from sim_fleet.episode_reader import read_episode
 from sim_fleet.episode_stats import summarize_motion
 from sim_fleet.frames import FrameBatch, RobotFrame
-from sim_fleet.recording.process import RecorderDied, RecorderProcess
+from sim_fleet.recording.process import HANDOFF_EVERY_TICKS, RecorderDied, RecorderProcess
 from tests.sim_fleet.test_recorder import (
     JOINT_NAMES,
     METADATA,
@@ -136,3 +136,29 @@ def test_a_killed_recorder_fails_its_episodes_and_closes_at_once(
     recorder.close()
     assert time.monotonic() - started < 5.0
     assert list(tmp_path.rglob("*.partial")), "the partial file stays for recovery"
+
+
+def test_frames_travel_every_few_ticks_and_a_finish_goes_at_once(
+    recorder: RecorderProcess,
+) -> None:
+    remote = recorder.open("ep-1", METADATA, STARTED_AT)
+    recorder.send_tick()  # an open goes at once
+    assert recorder._ops == []
+    for k in range(HANDOFF_EVERY_TICKS - 1):
+        recorder.write_frames(["ep-1"], _batch([make_frame(k)]))
+        remote.write_command(k * 0.01, k, "S1", 1.0, {"kind": "target", "seq": k})
+        recorder.send_tick()
+    # Held for a later hand-off: frames and commands, in the order they were written.
+    assert [op[0] for op in recorder._ops] == ["frames", "commands"] * (HANDOFF_EVERY_TICKS - 1)
+    recorder.write_frames(["ep-1"], _batch([make_frame(HANDOFF_EVERY_TICKS - 1)]))
+    recorder.send_tick()
+    assert recorder._ops == [], "the last tick of the cadence hands everything over"
+    recorder.write_frames(["ep-1"], _batch([make_frame(HANDOFF_EVERY_TICKS)]))
+    recorder.send_tick()
+    assert len(recorder._ops) == 1
+    finishing = remote.finish("success")
+    recorder.send_tick()
+    assert recorder._ops == [], "a finish does not wait for the cadence"
+    got = read_episode(finishing.result(timeout=30).file.path)
+    assert len(got.t_s) == HANDOFF_EVERY_TICKS + 1
+    assert [c.seq for c in got.commands] == list(range(HANDOFF_EVERY_TICKS - 1))

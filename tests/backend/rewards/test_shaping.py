@@ -212,8 +212,10 @@ def test_the_same_episode_at_25_and_50_hz_has_the_same_cumulative_progress(
     t25, t50 = np.arange(0.0, duration, 1 / 25), np.arange(0.0, duration, 1 / 50)
     prog25, prog50 = _track(episode, 25.0), _track(episode, 50.0)
     # The progress made by the end of each 25 Hz frame, read off the 50 Hz track at the
-    # same time, agrees within one 50 Hz frame's progress.
+    # same time, agrees within one 50 Hz frame's progress, and half a frame's more: the two
+    # tracks span their frames' edges, which start and end 10 ms apart.
     ends = frame_edges(t25)[1:-1]
     value50 = np.concatenate(([0.0], np.cumsum(prog50)))
     read = np.interp(ends, frame_edges(t50), value50)
-    np.testing.assert_allclose(read, np.cumsum(prog25)[:-1], atol=prog50.max() + 1e-9)
+    one_frame = np.abs(prog50).max()
+    np.testing.assert_allclose(read, np.cumsum(prog25)[:-1], atol=1.5 * one_frame + 1e-9)
