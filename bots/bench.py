@@ -321,11 +321,12 @@ def run_teleop_benchmark(
     bot_nice: int = 0,
     shards: int = 1,
     control_hz: float | None = None,
+    robots: int | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and return its result object.
 
     Args:
-        sessions: bots, and robots in the private fleet.
+        sessions: bots, and (unless ``robots``) robots in the private fleet.
         seconds: wall time the bots drive for in [s].
         task: the task every bot queues for.
         url: a running stack to use; its database and secret key are read from the
@@ -339,7 +340,16 @@ def run_teleop_benchmark(
             period; on a 2-core machine one shard (and its recorder process) leaves the
             API and the bots more of the CPU than two.
         control_hz: the private fleet's control rate in [Hz]; None: the settings' default.
+        robots: robots of the private fleet (at least ``sessions``; None: ``sessions``);
+            those no bot holds wait for a tutor, resting, as in a fleet larger than the
+            tutors on shift. The platform's CPU per 100 sessions then includes them.
+
+    Raises:
+        ValueError: fewer robots than sessions.
     """
+    robots = sessions if robots is None else robots
+    if robots < sessions:
+        raise ValueError(f"expected at least one robot per session, got {robots} for {sessions}")
     if bot_processes is None:
         bot_processes = default_bot_processes(sessions)
 
@@ -367,7 +377,7 @@ def run_teleop_benchmark(
         return {"stack": url, "seconds": seconds, "task": task, **result}
     probe_before = machine_probe_us()
     with tempfile.TemporaryDirectory(prefix="dfactory-bench-teleop-") as tmp:
-        stack = PrivateStack(Path(tmp), robots=sessions, shards=shards, control_hz=control_hz)
+        stack = PrivateStack(Path(tmp), robots=robots, shards=shards, control_hz=control_hz)
         try:
             stack.start()
             stack.wait_until_ready()
@@ -405,8 +415,8 @@ def run_teleop_benchmark(
             stack.stop()
     return {
         "stack": "private",
-        "robots": sessions,
-        "shards": len(split_robots(sessions, shards)),
+        "robots": robots,
+        "shards": len(split_robots(robots, shards)),
         "seconds": seconds,
         "task": task,
         "bot_nice": bot_nice,

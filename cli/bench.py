@@ -142,6 +142,14 @@ def bench_teleop(
         typer.Option(help="processes running the bots (default: one per core, at most 4)", min=1),
     ] = None,
     shards: Annotated[int, typer.Option(help="fleet shards of the private stack", min=1)] = 1,
+    robots: Annotated[
+        int | None,
+        typer.Option(
+            help="robots of the private fleet, at least one per session (default: as many"
+            " as sessions); the others wait for a tutor, as in a fleet larger than its shift",
+            min=1,
+        ),
+    ] = None,
     control_hz: Annotated[
         float | None,
         typer.Option(help="control rate of the private fleet in Hz (default: the settings')"),
@@ -157,6 +165,13 @@ def bench_teleop(
     """Bot tutors teleoperating through the public protocol: latency, throughput, losses."""
     from bots.bench import run_teleop_benchmark
 
+    if robots is not None and robots < sessions:
+        typer.echo(
+            f"error: --robots {robots} for {sessions} sessions; expected at least one robot"
+            " per session",
+            err=True,
+        )
+        raise typer.Exit(2)
     result = run_teleop_benchmark(
         sessions,
         seconds,
@@ -167,6 +182,7 @@ def bench_teleop(
         bot_nice=bot_nice,
         shards=shards,
         control_hz=control_hz,
+        robots=robots,
     )
     typer.echo(json.dumps(result))
 

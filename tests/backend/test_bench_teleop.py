@@ -11,7 +11,8 @@ def test_bench_teleop_on_two_shards_loses_nothing_and_measures_every_session() -
     result = subprocess.run(
         [
             *(sys.executable, "-m", "cli", "bench", "teleop"),
-            *("--sessions", "4", "--seconds", "4", "--shards", "2", "--bot-processes", "1"),
+            *("--sessions", "4", "--robots", "6", "--seconds", "4", "--shards", "2"),
+            *("--bot-processes", "1"),
         ],
         capture_output=True,
         text=True,
@@ -19,7 +20,8 @@ def test_bench_teleop_on_two_shards_loses_nothing_and_measures_every_session() -
         check=True,
     )
     report = json.loads(result.stdout.strip().splitlines()[-1])
-    assert report["sessions"] == 4 and report["shards"] == 2 and report["robots"] == 4
+    # Four tutors on a fleet of six: two robots wait for a tutor throughout.
+    assert report["sessions"] == 4 and report["shards"] == 2 and report["robots"] == 6
     assert report["errors"] == 0, report["error_samples"]
     assert report["episodes_lost"] == 0
     # Four bots at 30 commands/s each, and a state back for nearly every one.
@@ -29,3 +31,14 @@ def test_bench_teleop_on_two_shards_loses_nothing_and_measures_every_session() -
     )
     assert 0 < report["latency_p50_ms"] <= report["latency_p99_ms"]
     assert report["fleet_late_p50_ms"] < 10.0, "both shards keep their 100 Hz clock"
+
+
+def test_bench_teleop_refuses_fewer_robots_than_sessions() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "cli", "bench", "teleop", "--sessions", "4", "--robots", "3"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 2
+    assert "--robots 3 for 4 sessions; expected at least one robot per session" in result.stderr
