@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from sim_fleet.shard import DEFAULT_CONTROL_HZ, PROGRESS_EVERY, RECORD_HZ
-from sim_fleet.tasks import Task, TaskProgress, get_task
+from sim_fleet.tasks import Task, TaskProgress, get_task, update_progresses
 from sim_fleet.tasks.needs_help import HelpAlarm, HelpConfig, HelpDetector
 from sim_fleet.world import World
 from workers.train.runtime import ChunkExecutor, Policy
@@ -197,6 +197,13 @@ def _run_wave(
         finite = world.finite() if detect else None
         if detect and observe is not None:
             observe(world.frame_batch(rows), names)
+        # The sound robots' progress checked together (`update_progresses`), row j of
+        # `checked_frames` being robot `checked[j]`; each robot's detectors read its row.
+        checked = [i for i in active if finite is not None and finite[i]]
+        checked_frames = world.frame_batch(checked) if checked else None
+        if checked_frames is not None:
+            update_progresses([progress[i] for i in checked], checked_frames)
+        row_of = {i: j for j, i in enumerate(checked)}
         for i in active:
             t_s = world.time_s(i)
             reason = None
@@ -205,8 +212,8 @@ def _run_wave(
                 if not finite[i]:
                     reason = "physics diverged"
                 else:
-                    frame = world.frame(i)
-                    progress[i].update(frame)
+                    assert checked_frames is not None
+                    frame = checked_frames.frame(row_of[i])
                     unsure = spreads[i][-1] if spreads[i] else None
                     for detector in detectors[i]:
                         detector.update(frame, progress[i], unsure)

@@ -29,7 +29,7 @@ from torch import nn
 from sim_fleet.frames import FrameBatch
 from sim_fleet.robot import workcell
 from sim_fleet.robot.commands import RobotCommand
-from sim_fleet.tasks import TaskProgress, get_task
+from sim_fleet.tasks import TaskProgress, get_task, update_progresses
 from workers.train.checkpoint import read_policy
 from workers.train.configuration import PolicyConfig
 from workers.train.features import (
@@ -161,15 +161,15 @@ class LoadedPolicy:
         n = frames.t_s.shape[0]
         if len(self._progress) < n:
             self._progress += [None] * (n - len(self._progress))
-        counts = np.zeros(n, dtype=np.int64)
+        trackers: list[TaskProgress] = []
         for i in range(n):
             tracker = self._progress[i]
             if tracker is None or tracker.task.name != task_names[i]:
                 tracker = TaskProgress(get_task(task_names[i]), self.object_names)
                 self._progress[i] = tracker
-            tracker.update(frames.frame(i))
-            counts[i] = int(tracker.done.sum())
-        return counts
+            trackers.append(tracker)
+        update_progresses(trackers, frames)  # every row's checks at once, per task
+        return np.array([int(tracker.done.sum()) for tracker in trackers], dtype=np.int64)
 
     @torch.no_grad()
     def act(self, frames: FrameBatch, task_names: Sequence[str]) -> ActionChunk:
