@@ -16,8 +16,13 @@ import numpy as np
 
 from sim_fleet.frames import ARMS, FrameBatch, RobotFrame
 from sim_fleet.robot import workcell
-from sim_fleet.robot.model import FINGER_TRAVEL_M
-from sim_fleet.tasks.scene_batch import IN_PLAY_MIN_X, SceneBatch
+from sim_fleet.tasks.scene_batch import (
+    GAP_PER_OPENING_M,
+    IN_PLAY_MIN_X,
+    GraspLimits,
+    SceneBatch,
+    grasp_limits,
+)
 
 Placement = tuple[tuple[float, float, float], tuple[float, float, float, float]]
 
@@ -88,6 +93,8 @@ class Scene:
         self._index = {name: i for i, name in enumerate(object_names)} if index is None else index
         # A task asks the same grasp question for its subtasks and for success.
         self._held_by: dict[tuple[str, str], bool] = {}
+        self._object_names = object_names
+        self._limits: GraspLimits | None = None
 
     def pos(self, name: str) -> np.ndarray:
         """(3,) position of object `name` in [m]."""
@@ -114,18 +121,16 @@ class Scene:
         return held
 
     def _grasped(self, name: str, a: int) -> bool:
-        obj = workcell.OBJECTS_BY_NAME[name]
-        reach_m = max(obj.half_size) + 0.015
+        limits = self._limits
+        if limits is None:
+            limits = self._limits = grasp_limits(tuple(self._object_names))
+        k = self._index[name]
         # Summed left to right, as `SceneBatch.grasped` sums it.
-        x, y, z = (self.pos(name) - self.frame.ee_pos[a]).tolist()
-        if x * x + y * y + z * z > reach_m * reach_m:
+        x, y, z = (self.frame.object_pos[k] - self.frame.ee_pos[a]).tolist()
+        if x * x + y * y + z * z > limits.reach_sq_m2[k]:
             return False
-        gap_m = 2.0 * FINGER_TRAVEL_M * float(self.frame.gripper[a])
-        widest = 2.0 * max(obj.half_size[0], obj.half_size[1])
-        # Pads sink a few mm into round objects (soft 10 ms contacts), so the lower bound is
-        # loose; half the width still tells a grasp from an empty closed jaw (gap ~0).
-        lowest = max(0.5 * obj.grasp_width_m, obj.grasp_width_m - 0.025)
-        return lowest < gap_m < widest + 0.008
+        gap_m = GAP_PER_OPENING_M * float(self.frame.gripper[a])
+        return bool(limits.lowest_gap_m[k] < gap_m < limits.highest_gap_m[k])
 
     def held(self, name: str) -> bool:
         """Whether either gripper holds the object."""

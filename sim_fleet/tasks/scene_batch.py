@@ -16,12 +16,12 @@ from sim_fleet.frames import ARMS, FrameBatch
 from sim_fleet.robot import workcell
 from sim_fleet.robot.model import FINGER_TRAVEL_M
 
-__all__ = ["GraspLimits", "SceneBatch", "grasp_limits"]
+__all__ = ["GAP_PER_OPENING_M", "GraspLimits", "SceneBatch", "grasp_limits"]
 
 # An object this far forward of the robot is on the workcell, not parked behind it.
 IN_PLAY_MIN_X = 0.1
 # A jaw gap in [m] per unit of gripper opening (both fingers travel).
-_GAP_PER_OPENING_M = 2.0 * FINGER_TRAVEL_M
+GAP_PER_OPENING_M = 2.0 * FINGER_TRAVEL_M
 
 
 class GraspLimits:
@@ -120,7 +120,7 @@ class SceneBatch:
             sq = offset * offset
             dist_sq = sq[..., 0] + sq[..., 1] + sq[..., 2]
             near = ~(dist_sq > limits.reach_sq_m2[None, :, None])
-            gap_m = (_GAP_PER_OPENING_M * self.frames.gripper)[:, None, :]
+            gap_m = (GAP_PER_OPENING_M * self.frames.gripper)[:, None, :]
             fits = (limits.lowest_gap_m[None, :, None] < gap_m) & (
                 gap_m < limits.highest_gap_m[None, :, None]
             )

@@ -77,16 +77,19 @@ def chaos_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 @pytest.mark.slow
 def test_nothing_acknowledged_is_lost_through_the_drills(chaos_run: dict[str, Any]) -> None:
-    assert chaos_run["ledger_match"] is True, chaos_run
-    assert chaos_run["exit_status"] == 0
-    assert chaos_run["episodes_recorded"] > 0 and chaos_run["episodes_lost"] == 0
+    # The counts one by one first, so a failure says which part of the ledger broke.
+    counts = {k: v for k, v in chaos_run.items() if k.startswith(("episodes_", "labels_", "jobs_"))}
+    counts["drills"] = chaos_run.get("drills")
+    assert chaos_run["episodes_recorded"] > 0 and chaos_run["episodes_lost"] == 0, counts
     # Driven without an acknowledgement (the finish died with the API, the shard died under
     # it): ended all the same, `recovered` included, never missing.
-    assert chaos_run["episodes_in_flight_missing"] == 0
-    assert chaos_run["labels_sent"] > 0 and chaos_run["labels_lost"] == 0
-    assert chaos_run["jobs_submitted"] >= 2 and chaos_run["jobs_lost"] == 0
-    assert chaos_run["jobs_duplicated"] == 0 and chaos_run["jobs_unfinished"] == 0
+    assert chaos_run["episodes_in_flight_missing"] == 0, counts
+    assert chaos_run["labels_sent"] > 0 and chaos_run["labels_lost"] == 0, counts
+    assert chaos_run["jobs_submitted"] >= 2 and chaos_run["jobs_lost"] == 0, counts
+    assert chaos_run["jobs_duplicated"] == 0 and chaos_run["jobs_unfinished"] == 0, counts
     assert chaos_run["jobs_succeeded"] + chaos_run["jobs_failed"] == chaos_run["jobs_submitted"]
+    assert chaos_run["ledger_match"] is True, chaos_run
+    assert chaos_run["exit_status"] == 0, chaos_run.get("error_samples")
 
 
 @pytest.mark.slow

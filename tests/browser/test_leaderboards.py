@@ -159,3 +159,28 @@ def test_a_tutor_sees_their_own_row_and_the_medians_a_labeler_their_own(
     expect(labeler.locator("#labelers-mine")).to_be_visible()
     expect(labeler.locator("#labelers tr.median td[data-col='gold_agreement']")).to_have_text("50%")
     assert errors == [] and labeler_errors == []
+
+
+def test_an_older_answer_arriving_last_does_not_replace_the_newer_filter(
+    browser: Browser, api: ApiServer, board: Board
+) -> None:
+    page, errors = _open(browser, api, "sue")
+    carl = _row(page, _key(board, "carl"))
+    expect(carl.locator(".badge.drift")).to_have_count(2)
+    # Hold back the answer for one task over 7 days (carl drifts there) ...
+    held: list[Any] = []
+    page.route(lambda url: "/tutors?window_days=7&task=pick_place" in url, held.append)
+    page.select_option("#task", "pick_place")
+    # ... while the window goes to 30 days (no drift) and that answer is shown.
+    page.select_option("#window", "30")
+    expect(page.locator("#tutors tbody tr:not(.median)")).to_have_count(3)
+    expect(page.locator("#tutors-total")).to_contain_text("pick_place")
+    assert page.evaluate("() => window.dfactoryBoards.state.tutors.window_days") == 30
+    assert len(held) == 1
+    with page.expect_response(lambda r: "window_days=7&task=pick_place" in r.url):
+        held[0].continue_()
+    # Its answer has come (and had time to be read): the page still shows 30 days.
+    page.evaluate("() => new Promise((resolve) => setTimeout(resolve, 200))")
+    assert page.evaluate("() => window.dfactoryBoards.state.tutors.window_days") == 30
+    expect(carl.locator(".badge.drift")).to_have_count(0)
+    assert errors == []

@@ -34,6 +34,19 @@ function csrfToken() {
   return match ? decodeURIComponent(match[1]) : '';
 }
 
+// Numbers a page's loads so that only the newest one's answer is shown: a filter changed
+// twice in quick succession must not end with the older query's rows on the page when its
+// answer comes last. ``start()`` returns a check that is true while no later load started.
+export class NewestLoad {
+  #count = 0;
+
+  start() {
+    this.#count += 1;
+    const mine = this.#count;
+    return () => mine === this.#count;
+  }
+}
+
 // fetch() a JSON endpoint; state-changing methods echo the CSRF cookie (double submit).
 export async function api(path, { method = 'GET', body } = {}) {
   const headers = { Accept: 'application/json' };

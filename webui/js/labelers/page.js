@@ -3,7 +3,9 @@
 // a labeler's recent labels (`?labeler=<id>`). Supervisors and admins see every labeler; a
 // labeler sees their own row (the API answers only that).
 
-import { api, errorText, formatDuration, hasRole, renderNav, requireUser } from '../api.js';
+import {
+  NewestLoad, api, errorText, formatDuration, hasRole, renderNav, requireUser,
+} from '../api.js';
 import { EPISODE_KINDS, KINDS, answerText, episodeUrl } from '../label/common.js';
 import { AgreementBars, PaceScatter } from './charts.js';
 import { ALL_KINDS, GOLD_KINDS, LabelerTable } from './table.js';
@@ -109,9 +111,14 @@ function render() {
   renderCharts();
 }
 
+const loads = new NewestLoad();
+
 async function refresh() {
+  const current = loads.start();
   const query = state.task ? `?task=${encodeURIComponent(state.task)}` : '';
-  state.stats = await api(`/api/labelers/stats${query}`);
+  const stats = await api(`/api/labelers/stats${query}`);
+  if (!current()) return;
+  state.stats = stats;
   render();
   $('page-error').textContent = '';
 }

@@ -3,7 +3,9 @@
 // median, and labelers (agreement, pace, drift). Supervisors and admins see every row; a
 // tutor sees their own rows and the medians, a labeler their own row (the API answers so).
 
-import { api, errorText, hasRole, renderNav, requireUser } from '../api.js';
+import {
+  NewestLoad, api, errorText, hasRole, renderNav, requireUser,
+} from '../api.js';
 import { MedianBars } from './charts.js';
 import { driftBadge, fmt, sparkline } from './marks.js';
 import { SortableTable } from './table.js';
@@ -237,12 +239,16 @@ const labelers = new SortableTable($('labelers'), LABELER_COLUMNS, {
 });
 const chart = new MedianBars($('reward-chart'), $('reward-chart-empty'), { high: 10, format: fmt.reward });
 
+const loads = new NewestLoad();
+
 async function refresh() {
+  const current = loads.start();
   const query = new URLSearchParams({ window_days: String(state.windowDays) });
   if (state.task) query.set('task', state.task);
-  const loads = [];
+  const pending = [];
   if (hasRole(state.user, 'tutor', 'supervisor')) {
-    loads.push(api(`/api/leaderboards/tutors?${query}`).then((board) => {
+    pending.push(api(`/api/leaderboards/tutors?${query}`).then((board) => {
+      if (!current()) return;
       state.tutors = board;
       $('tutors-card').hidden = false;
       $('compare-card').hidden = false;
@@ -250,15 +256,16 @@ async function refresh() {
     }));
   }
   if (hasRole(state.user, 'labeler', 'supervisor')) {
-    loads.push(api(`/api/leaderboards/labelers?${query}`).then((board) => {
+    pending.push(api(`/api/leaderboards/labelers?${query}`).then((board) => {
+      if (!current()) return;
       state.labelers = board;
       $('labelers-card').hidden = false;
       renderLabelers();
     }));
   }
-  if (!loads.length) throw new Error('Leaderboards are for tutors, labelers, supervisors and admins.');
-  await Promise.all(loads);
-  $('page-error').textContent = '';
+  if (!pending.length) throw new Error('Leaderboards are for tutors, labelers, supervisors and admins.');
+  await Promise.all(pending);
+  if (current()) $('page-error').textContent = '';
 }
 
 async function fillFilters() {

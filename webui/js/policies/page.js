@@ -3,7 +3,9 @@
 // with its 95 % interval), its download; the live loss of running train jobs; for admins,
 // retiring a policy and a form that starts a train job on a dataset.
 
-import { api, errorText, hasRole, renderNav, requireUser } from '../api.js';
+import {
+  NewestLoad, api, errorText, hasRole, renderNav, requireUser,
+} from '../api.js';
 import { LossCurve, SuccessBars } from './charts.js';
 
 const $ = (id) => document.getElementById(id);
@@ -62,11 +64,15 @@ function renderList() {
   }));
 }
 
+const listLoads = new NewestLoad();
+
 async function loadList() {
+  const current = listLoads.start();
   const query = new URLSearchParams({ limit: '200' });
   if (state.task) query.set('task', state.task);
   if (state.status) query.set('status', state.status);
   const page = await api(`/api/policies?${query}`);
+  if (!current()) return;
   state.policies = page.items;
   renderList();
 }
