@@ -295,8 +295,16 @@ class ShardTimingSampler(HeartbeatSampler):
 
     def summary(self) -> dict[str, Any]:
         """``fleet_<name>`` = the median over the sampled periods of every shard, for every
-        ``*_ms`` field."""
-        names = sorted({k for sample in self.samples for k in sample if k.endswith("_ms")})
+        ``*_ms`` field and ``real_time_factor`` (sim seconds per wall second: below 1, the
+        fleet fell behind real time)."""
+        names = sorted(
+            {
+                k
+                for sample in self.samples
+                for k in sample
+                if k.endswith("_ms") or k == "real_time_factor"
+            }
+        )
         return {
             f"fleet_{name}": round(
                 float(np.median([s[name] for s in self.samples if name in s])), 2

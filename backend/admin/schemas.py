@@ -96,6 +96,9 @@ class ShardTiming(BaseModel):
     driven: int
     heartbeat_age_s: float
     ticks: int
+    real_time_factor: float | None = Field(
+        description="sim seconds per wall second over the last second (below 1: behind)"
+    )
     timing_ms: dict[str, float] = Field(description="tick_p50, tick_p99, late_p99, … [ms]")
 
 

@@ -48,6 +48,11 @@ class ShardPublic(ReadSchema):
     driven: int = Field(description="robots in teleop, policy or hold")
     heartbeat_age_s: float
     ticks: int
+    real_time_factor: float | None = Field(
+        default=None,
+        description="sim seconds run per wall second over the last second (1.0: real time; "
+        "less: the shard's ticks fall behind; null before its first full second)",
+    )
     timing_ms: dict[str, float] = Field(
         default_factory=dict,
         description="tick_p50/p99 (duration), late_p50/p99 (start against schedule), "

@@ -70,6 +70,7 @@ def shard_views(client: redis.Redis, heartbeat_timeout_s: float) -> list[ShardPu
                 driven=int(status.get("driven", 0)),
                 heartbeat_age_s=round(age_s, 3),
                 ticks=int(status.get("ticks", 0)),
+                real_time_factor=status.get("real_time_factor"),
                 timing_ms={
                     k.removesuffix("_ms"): float(v) for k, v in status.items() if k.endswith("_ms")
                 },

@@ -263,6 +263,12 @@ class FactoryCollector(Collector):
             "Mean time per tick spent in each phase of the tick.",
             ("shard", "phase"),
         )
+        pace = _gauge(
+            "dfactory_shard_real_time_factor",
+            "Sim seconds the shard ran per wall second over its last heartbeat period "
+            "(below 1: its ticks fall behind real time).",
+            ("shard",),
+        )
         online: dict[str, dict[str, Any]] = {}
         for value in raw.values():
             status: dict[str, Any] = orjson.loads(value)
@@ -277,11 +283,13 @@ class FactoryCollector(Collector):
             ticks.add_metric([shard], int(status.get("ticks", 0)))
             robots.add_metric([shard], int(status.get("robots", 0)))
             driven.add_metric([shard], int(status.get("driven", 0)))
+            if (factor := status.get("real_time_factor")) is not None:
+                pace.add_metric([shard], float(factor))
             for key, spent_ms in status.items():
                 if key.startswith("phase_") and key.endswith("_ms"):
                     phase = key.removeprefix("phase_").removesuffix("_ms")
                     phases.add_metric([shard, phase], float(spent_ms) / 1000.0)
-        yield from (up, age, ticks, robots, driven, phases)
+        yield from (up, age, ticks, robots, driven, phases, pace)
         yield from _quantile_gauges(SHARD_TIMINGS, "shard", online, "{key}_{q}_ms")
 
     def _pilot_metrics(

@@ -45,6 +45,7 @@ class TickClock:
         self.publish_after_ms: list[float] = []
         self.command_age_ms: list[float] = []  # API publish → applied in a tick
         self._ticks_at_heartbeat = 0
+        self._window_started = time.perf_counter()
         self._phase_s_at_heartbeat: dict[str, float] = {}
         self._next_t = 0.0
 
@@ -62,6 +63,7 @@ class TickClock:
     def restart(self) -> None:
         """Start pacing from the next grid point (before the first tick of a run)."""
         self._next_t = self.first_tick_time()
+        self._window_started = time.perf_counter()
 
     def wait_for_tick(self) -> float:
         """Sleep until the next tick is due; returns its start (``perf_counter`` [s])."""
@@ -82,12 +84,17 @@ class TickClock:
 
     def window(self, tick: int) -> dict[str, Any]:
         """Timing since the last call (at tick number ``tick``): ``phase_<name>_ms`` (mean
-        per tick) and the p50/p99 of ``tick``, ``late``, ``publish_after`` and
-        ``command_age`` in [ms]."""
+        per tick), the p50/p99 of ``tick``, ``late``, ``publish_after`` and
+        ``command_age`` in [ms], and ``real_time_factor``: sim seconds run per wall second
+        (below ``speed`` when the ticks cannot keep to their schedule)."""
         period_ticks = tick - self._ticks_at_heartbeat
         ticks = self.tick_ms[-period_ticks:] if period_ticks else []
         self._ticks_at_heartbeat = tick
+        now = time.perf_counter()
+        wall_s, self._window_started = now - self._window_started, now
         status: dict[str, Any] = {}
+        if period_ticks and wall_s > 0:
+            status["real_time_factor"] = round(period_ticks * self.period_s / wall_s, 3)
         for name, total_s in self.phase_s.items():
             spent_s = total_s - self._phase_s_at_heartbeat.get(name, 0.0)
             if period_ticks:

@@ -544,7 +544,9 @@ class Shard:
         ``tick_*_ms`` is the time a tick takes, ``late_*_ms`` how late it started against
         its schedule, ``publish_after_*_ms`` how far into the tick each group of states was
         published, ``command_age_*_ms`` how long applied commands took from the API to their
-        tick, ``phase_<name>_ms`` the mean time per tick spent in each phase;
+        tick, ``phase_<name>_ms`` the mean time per tick spent in each phase,
+        ``real_time_factor`` the sim seconds run per wall second (below the shard's speed
+        when its ticks fall behind their schedule);
         ``control_malformed`` counts the control requests refused since the start because
         they did not follow the bus contract.
         """

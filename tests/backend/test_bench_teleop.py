@@ -31,6 +31,7 @@ def test_bench_teleop_on_two_shards_loses_nothing_and_measures_every_session() -
     )
     assert 0 < report["latency_p50_ms"] <= report["latency_p99_ms"]
     assert report["fleet_late_p50_ms"] < 10.0, "both shards keep their 100 Hz clock"
+    assert 0.9 <= report["fleet_real_time_factor"] <= 1.1
 
 
 def test_bench_teleop_refuses_fewer_robots_than_sessions() -> None:

@@ -27,5 +27,7 @@ def test_staff_see_each_shard_with_its_robots_and_tick_timing(
     assert shard["driven"] == 0 and shard["ticks"] > 0
     assert 0 < shard["timing_ms"]["tick_p50"] < 20.0, "two idle robots tick well within 20 ms"
     assert {"phase_physics", "phase_recording", "late_p99"} <= shard["timing_ms"].keys()
+    # Two idle robots keep real time (a second's ticks over a second of wall time).
+    assert 0.9 <= shard["real_time_factor"] <= 1.1
     tutor = token_for(db, make_user(db, "tutor"))
     assert http.get("/api/shards", headers=bearer(tutor)).status_code == 403

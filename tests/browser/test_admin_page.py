@@ -4,10 +4,12 @@ drawn, robots come and go live, and a tutor is shown nothing."""
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 import httpx
+import orjson
 import pytest
 import redis
 from playwright.sync_api import Browser, expect
@@ -31,6 +33,7 @@ def beating(client: redis.Redis) -> Iterator[None]:
     def beat() -> None:
         while not stop.wait(0.5):
             publish_robots(client)
+            publish_shards(client)
 
     thread = threading.Thread(target=beat, daemon=True)
     thread.start()
@@ -39,6 +42,16 @@ def beating(client: redis.Redis) -> Iterator[None]:
     finally:
         stop.set()
         thread.join()
+
+
+def publish_shards(client: redis.Redis) -> None:
+    """Two shards' heartbeats: shard 0 keeps real time, shard 1 has fallen behind."""
+    base = {"heartbeat_at": time.time(), "robots": 2, "ticks": 100, "tick_p50_ms": 2.0}
+    statuses = {
+        "0": {**base, "shard": 0, "driven": 1, "real_time_factor": 1.0},
+        "1": {**base, "shard": 1, "driven": 2, "real_time_factor": 0.62},
+    }
+    client.hset(bus.SHARDS_KEY, mapping={k: orjson.dumps(v) for k, v in statuses.items()})
 
 
 def test_the_dashboard_shows_the_apis_numbers_and_draws_its_charts(
@@ -76,6 +89,13 @@ def test_the_dashboard_shows_the_apis_numbers_and_draws_its_charts(
         pick = page.locator("#labeling tr[data-task='pick_place'] td")
         expect(pick.nth(1)).to_have_text("3")
         expect(page.locator("#health li[data-component='workers']")).to_be_visible()
+        # Each shard's pace against real time; the one behind is flagged.
+        shards = page.locator("#shards tbody tr")
+        expect(shards).to_have_count(2)
+        expect(shards.nth(0).locator("td").nth(5)).to_have_text("1.00×")
+        behind = shards.nth(1).locator("td").nth(5).locator("span")
+        expect(behind).to_have_text("0.62×")
+        expect(behind).to_have_class("failing")
 
         # All three charts draw a canvas; the episodes chart has a line per task and mode.
         for chart in ("hours", "episodes", "success"):

@@ -149,6 +149,7 @@ def test_fleet_series_follow_the_registry_and_the_shards(
         "robots": 3,
         "driven": 1,
         "ticks": 12345,
+        "real_time_factor": 0.87,
         "tick_p50_ms": 2.5,
         "tick_p99_ms": 8.0,
         "late_p50_ms": 0.1,
@@ -170,6 +171,7 @@ def test_fleet_series_follow_the_registry_and_the_shards(
     assert value(samples, "dfactory_shard_up", shard="0") == 1
     assert value(samples, "dfactory_shard_up", shard="1") == 0
     assert value(samples, "dfactory_shard_ticks_total", shard="0") == 12345
+    assert value(samples, "dfactory_shard_real_time_factor", shard="0") == pytest.approx(0.87)
     tick = "dfactory_shard_tick_duration_seconds"
     assert value(samples, tick, shard="0", quantile="0.99") == pytest.approx(0.008)
     lateness = "dfactory_shard_tick_lateness_seconds"

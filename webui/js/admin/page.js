@@ -102,12 +102,22 @@ function renderLabeling(labeling) {
   }));
 }
 
+// A shard's sim seconds per wall second; below 0.95 its ticks fall behind real time.
+function pace(factor) {
+  if (factor == null) return '—';
+  const behind = factor < 0.95;
+  const badge = el('span', `${factor.toFixed(2)}×`, behind ? 'failing' : 'ok');
+  if (behind) badge.title = 'behind real time: the machine has too few cores for this shard';
+  return badge;
+}
+
 function renderShards(shards) {
   $('shards').tBodies[0].replaceChildren(...shards.map((shard) => {
     const t = shard.timing_ms;
     const status = el('span', shard.online ? `${shard.heartbeat_age_s.toFixed(1)} s ago` : 'offline',
       shard.online ? 'ok' : 'failing');
-    return row([shard.shard, shard.robots, shard.driven, `${ms(t.tick_p50)} · ${ms(t.tick_p99)}`, ms(t.late_p99), status]);
+    return row([shard.shard, shard.robots, shard.driven, `${ms(t.tick_p50)} · ${ms(t.tick_p99)}`,
+      ms(t.late_p99), pace(shard.real_time_factor), status]);
   }));
   $('shards-empty').hidden = shards.length > 0;
 }
