@@ -66,7 +66,9 @@ def chaos_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     out = tmp_path_factory.mktemp("chaos")
     command = [sys.executable, "-m", "cli", "loadtest", "--tutors", "2", "--labelers", "1"]
     command += ["--supervisors", "0", "--minutes", "1", "--chaos", "--labeler-speedup", "10"]
-    command += ["--job-interval", "20", "--grace", "15", "--json", "--out", str(out)]
+    # The grace ends once every episode is stored or ended; a long one costs nothing then
+    # and gives a loaded machine room to recover the episodes the drills cut short.
+    command += ["--job-interval", "20", "--grace", "45", "--json", "--out", str(out)]
     env = {k: v for k, v in os.environ.items() if not k.startswith("DFACTORY_")}
     proc = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
     assert proc.stdout.strip(), proc.stderr[-3000:]

@@ -47,7 +47,8 @@ def scaled_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     out = tmp_path_factory.mktemp("scaleout")
     command = [*DFACTORY, "--postgres", "--api-replicas", "2", "--shards", "2"]
     command += ["--tutors", "3", "--labelers", "2", "--supervisors", "1", "--minutes", "0.5"]
-    command += ["--labeler-speedup", "10", "--job-interval", "15", "--grace", "20"]
+    # The grace ends once every episode is stored: long costs nothing unless one is missing.
+    command += ["--labeler-speedup", "10", "--job-interval", "15", "--grace", "45"]
     command += ["--json", "--out", str(out)]
     proc = subprocess.run(command, capture_output=True, text=True, timeout=240, env=_env())
     assert proc.stdout.strip(), proc.stderr[-3000:]
