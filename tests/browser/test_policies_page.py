@@ -4,6 +4,7 @@ of a running train job, retiring and starting a train job (admin)."""
 from __future__ import annotations
 
 import uuid
+from typing import Any
 
 import pytest
 from playwright.sync_api import Browser, expect
@@ -113,3 +114,20 @@ def test_policies_compare_side_by_side_with_intervals_and_subtasks(
     expect(untried_row).to_contain_text("not evaluated")
     compare.locator(f"input[value='{weak.id}']").uncheck()
     expect(compare.locator(".compare-table tbody tr")).to_have_count(2)
+
+    # Ticked back, then the untried one unticked before the first answer came: the table
+    # ends with the last choice, whichever answer arrives last.
+    held: list[Any] = []
+    page.route(
+        lambda url: "/compare?" in url and url.count("%2C") + url.count(",") == 2, held.append
+    )
+    compare.locator(f"input[value='{weak.id}']").check()
+    compare.locator(f"input[value='{untried.id}']").uncheck()
+    expect(compare.locator(".compare-table tbody tr")).to_have_count(2)
+    expect(compare.locator(f".compare-table tr[data-policy='{weak.id}']")).to_be_visible()
+    assert len(held) == 1
+    with page.expect_response(lambda r: "/compare?" in r.url):
+        held[0].continue_()
+    page.evaluate("() => new Promise((resolve) => setTimeout(resolve, 200))")
+    expect(compare.locator(".compare-table tbody tr")).to_have_count(2)
+    expect(untried_row).to_have_count(0)

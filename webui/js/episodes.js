@@ -1,7 +1,9 @@
 // Episodes: every recorded episode for labelers, supervisors and admins (a tutor's own for a
 // tutor), newest first, with filters, the outcome next to the simulator's check, the file.
 
-import { api, errorText, formatDuration, hasRole, renderNav, requireUser } from './api.js';
+import {
+  NewestLoad, api, errorText, formatDuration, hasRole, renderNav, requireUser,
+} from './api.js';
 import { outcomeBadge } from './outcome.js';
 import { replayLink } from './replay/link.js';
 
@@ -25,8 +27,12 @@ function fileCell(episode) {
   return a;
 }
 
+const loads = new NewestLoad();
+
 async function refresh() {
+  const current = loads.start();
   const page = await api(`/api/episodes?${query()}`);
+  if (!current()) return; // a later page or filter was asked for meanwhile
   const body = $('episodes').tBodies[0];
   body.replaceChildren();
   for (const e of page.items) {

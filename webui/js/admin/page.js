@@ -2,7 +2,9 @@
 // throughput over time (every 30 s and on a change of range, from /api/admin/throughput).
 // Admins only: anyone else is told so and shown nothing.
 
-import { api, errorText, formatDuration, hasRole, renderNav, requireUser } from '../api.js';
+import {
+  NewestLoad, api, errorText, formatDuration, hasRole, renderNav, requireUser,
+} from '../api.js';
 import { EpisodesChart, HoursChart, SuccessChart } from './charts.js';
 
 const $ = (id) => document.getElementById(id);
@@ -159,12 +161,16 @@ async function refreshOverview() {
   setTimeout(refreshOverview, OVERVIEW_MS);
 }
 
+const throughputLoads = new NewestLoad();
+
 async function refreshThroughput() {
+  const current = throughputLoads.start();
   // Hourly buckets go back 31 days at most (the API's 744 buckets); longer ranges are daily.
   if (Number($('hours').value) > 744) $('bucket').value = 'day';
   const query = new URLSearchParams({ hours: $('hours').value, bucket: $('bucket').value });
   try {
     const body = await api(`/api/admin/throughput?${query}`);
+    if (!current()) return; // the range changed meanwhile
     view.throughput = body;
     for (const chart of Object.values(view.charts)) chart.update(body);
   } catch (err) {

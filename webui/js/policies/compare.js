@@ -12,7 +12,7 @@
 //   [{ subtask, policy, left, top, width, height }] in canvas pixels, as drawn.
 
 import uPlot from '../../vendor/uplot-1.6.32/uPlot.esm.js';
-import { api, errorText } from '../api.js';
+import { NewestLoad, api, errorText } from '../api.js';
 import { Chart, FONT, GRID, INK, MUTED } from '../labelers/charts.js';
 
 export const COLOURS = ['#2f6feb', '#1a7f37', '#b86e00', '#8250df', '#c62828', '#0a7ea4',
@@ -185,6 +185,7 @@ export class Comparison {
     this.subtaskBars = new SubtaskBars(this.subtaskEl, this.subtaskEmpty);
     this.policies = [];
     this.selected = [];
+    this.loads = new NewestLoad();
     host.addEventListener('compare', (e) => this.select(e.detail?.ids || []));
     this.picker.addEventListener('change', () => {
       const ids = [...this.picker.querySelectorAll('input:checked')].map((i) => i.value);
@@ -225,15 +226,17 @@ export class Comparison {
     this.selected = [...new Set(ids)].slice(0, MAX_COMPARED);
     this._renderPicker();
     this.error.textContent = '';
+    const current = this.loads.start();
     if (!this.selected.length) {
       this.render({ items: [], subtasks: [], same_seeds: true });
       return;
     }
     try {
       const ids = this.selected.map(encodeURIComponent).join(',');
-      this.render(await api(`/api/policies/compare?ids=${ids}`));
+      const body = await api(`/api/policies/compare?ids=${ids}`);
+      if (current()) this.render(body); // else a later tick asked for another set
     } catch (err) {
-      this.error.textContent = errorText(err);
+      if (current()) this.error.textContent = errorText(err);
     }
   }
 
