@@ -9,8 +9,10 @@ A child that dies after start-up is restarted, the others keep running: its proc
 killed first (a Celery pool or a shard's recorder process may outlive their parent), then
 it is started again after a back-off that doubles from `RESTART_DELAY_S` to
 `MAX_RESTART_DELAY_S` and starts over once a child has run `HEALTHY_AFTER_S`. Each restart
-is one line on stderr. Only Ctrl-C or SIGTERM stops the stack; a child dying during
-start-up stops it too, since that is a configuration problem a restart would only repeat.
+is one line on stderr, and so is a fleet shard that runs behind real time over half a
+minute, and its recovery (`backend.fleet.pace`). Only Ctrl-C or SIGTERM stops the stack; a
+child dying during start-up stops it too, since that is a configuration problem a restart
+would only repeat.
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ MAX_RESTART_DELAY_S = 30.0
 # A child that ran this long before dying is restarted at once again (back-off reset).
 HEALTHY_AFTER_S = 60.0
 SUPERVISE_PERIOD_S = 0.25
+# How often the shards' heartbeats (one a second each) are read for `PaceWatch` [s].
+PACE_PERIOD_S = 1.0
 
 
 @dataclass
@@ -166,6 +170,33 @@ def wait_healthy(stack: Stack, url: str, timeout_s: float) -> dict[str, object]:
     raise PreflightError(f"stack not healthy after {timeout_s:.0f} s: {last}")
 
 
+def watch_pace(redis_url: str) -> Callable[[], None]:
+    """A check to call now and then: reads the shards' heartbeats and prints what
+    `backend.fleet.pace.PaceWatch` says (a shard behind real time, or recovered)."""
+    import orjson
+    import redis
+
+    from backend.fleet.pace import PaceWatch
+    from sim_fleet import bus
+
+    client = redis.Redis.from_url(redis_url, socket_timeout=1.0)
+    watch = PaceWatch()
+
+    def check() -> None:
+        try:
+            raw = client.hgetall(bus.SHARDS_KEY)
+        except redis.RedisError:
+            return  # Redis restarting: the supervisor says so
+        statuses = []
+        for value in raw.values():  # type: ignore[union-attr]
+            with contextlib.suppress(ValueError):  # not a shard's entry: skipped
+                statuses.append(orjson.loads(value))
+        for line in watch.observe(statuses):
+            _say(line)
+
+    return check
+
+
 def fleet_layout(settings: Settings) -> list[int]:
     """Robots per shard: ``fleet_shards`` × ``fleet_robots`` when either is set, else
     ``fleet_size`` robots in the shards this machine holds in real time (printed)."""
@@ -248,8 +279,12 @@ def run_stack(settings: Settings, *, health_timeout_s: float = 90.0) -> int:
         else:
             print("log in with an existing account (create one: dfactory user create)", flush=True)
         print("Ctrl-C stops every process.", flush=True)
+        check_pace, next_pace_s = watch_pace(redis_url), time.monotonic() + PACE_PERIOD_S
         while True:
             stack.supervise_once()
+            if time.monotonic() >= next_pace_s:
+                check_pace()
+                next_pace_s = time.monotonic() + PACE_PERIOD_S
             time.sleep(SUPERVISE_PERIOD_S)
     except PreflightError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
