@@ -33,7 +33,7 @@ function row(cells) {
 
 const label = (text) => String(text ?? '').replaceAll('_', ' ');
 const seconds = (s) => (s == null ? '—' : formatDuration(s));
-const ms = (v) => (v == null ? '—' : `${v.toFixed(2)} ms`);
+const ms = (v) => (v == null ? '—' : v.toFixed(2)); // the column header says [ms]
 
 function renderStats(o) {
   $('stat-online').textContent = o.fleet.online;
@@ -116,7 +116,7 @@ function pace(factor) {
 function renderShards(shards) {
   $('shards').tBodies[0].replaceChildren(...shards.map((shard) => {
     const t = shard.timing_ms;
-    const status = el('span', shard.online ? `${shard.heartbeat_age_s.toFixed(1)} s ago` : 'offline',
+    const status = el('span', shard.online ? `${shard.heartbeat_age_s.toFixed(1)} s` : 'offline',
       shard.online ? 'ok' : 'failing');
     return row([shard.shard, shard.robots, shard.driven, `${ms(t.tick_p50)} · ${ms(t.tick_p99)}`,
       ms(t.late_p99), pace(shard.real_time_factor), status]);
