@@ -114,6 +114,14 @@ def test_each_role_lands_where_it_can_work_and_the_landing_page_links_it_all(
     assert _links(labeler) == ["/label", "/episodes", "/rewards", "/leaderboards"]
     nav = [a.get_attribute("href") for a in labeler.locator("#nav a").all()]
     assert nav == ["/label", "/episodes", "/rewards", "/leaderboards"]
+    # The header names the user and their role; many roles are counted, listed on hover.
+    expect(labeler.locator("#who")).to_contain_text("lou · labeler")
+    make_user(db, "tutor", "labeler", "supervisor", "admin", username="max")
+    everyone = log_in(browser, api, "max")
+    expect(everyone.locator("#who")).to_contain_text("max · 4 roles")
+    expect(everyone.locator("#who")).to_have_attribute(
+        "title", "roles: admin, labeler, supervisor, tutor"
+    )
 
     supervisor = log_in(browser, api, "sue")
     supervisor.wait_for_url("**/robots")

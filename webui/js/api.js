@@ -136,7 +136,12 @@ export function renderNav(user) {
   }));
   const who = document.getElementById('who');
   if (who) {
-    who.textContent = `${user.display_name || user.username} · ${user.roles.join(', ')}`;
+    // Many roles are counted rather than listed (the list is the tooltip), so the header's
+    // links keep their one line.
+    const roles = user.roles.join(', ');
+    const shown = roles.length > 24 ? `${user.roles.length} roles` : roles;
+    who.textContent = `${user.display_name || user.username} · ${shown}`;
+    who.title = `roles: ${roles || 'none'}`;
     const out = document.createElement('button');
     out.className = 'link';
     out.textContent = 'Sign out';
