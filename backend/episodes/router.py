@@ -19,6 +19,7 @@ from kit.schemas import DbId, IsoDatetime
 router = APIRouter(prefix="/api", tags=["episodes"])
 Page = Annotated[PageParams, Depends(page_params)]
 STAFF_ROLES = {Role.admin.value, Role.labeler.value, Role.supervisor.value}
+NAMES_ROLES = {Role.admin.value, Role.supervisor.value}
 
 
 def _sees_all(roles: list[str]) -> bool:
@@ -57,6 +58,10 @@ def list_episodes(
         )
     if not _sees_all(principal.user.roles):
         tutor_id = principal.user.id
+    # Labelers label blind: only those who manage tutors (or the tutor, of their own) see names.
+    names = bool(NAMES_ROLES.intersection(principal.user.roles)) or not _sees_all(
+        principal.user.roles
+    )
     items, total = service.list_episodes(
         db,
         service.EpisodeFilter(
@@ -73,6 +78,7 @@ def list_episodes(
         ),
         limit=page.limit,
         offset=page.offset,
+        tutor_names=names,
     )
     return EpisodesPublic(items=items, total=total)
 

@@ -22,6 +22,11 @@ class EpisodePublic(ReadSchema):
     robot_id: str
     task: str
     tutor_id: int | None
+    tutor_name: str | None = Field(
+        default=None,
+        description="the tutor's username, for supervisors and admins (and a tutor's own "
+        "episodes); null for labelers, who label blind",
+    )
     mode: str
     policy_id: str | None = None
     policy_version: str | None = None

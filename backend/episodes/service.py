@@ -11,6 +11,7 @@ from typing import Any, TypeVar
 from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
 
+from backend.auth.models import User
 from backend.db import utcnow
 from backend.episodes.models import Episode, SubtaskMarker
 from backend.episodes.schemas import (
@@ -76,13 +77,16 @@ def duration_s(episode: Episode) -> float | None:
     return (episode.ended_at - episode.started_at).total_seconds()
 
 
-def to_public(episode: Episode, task: str, markers: list[SubtaskMarker]) -> EpisodePublic:
+def to_public(
+    episode: Episode, task: str, markers: list[SubtaskMarker], tutor_name: str | None = None
+) -> EpisodePublic:
     duration = duration_s(episode)
     return EpisodePublic(
         id=episode.id,
         robot_id=episode.robot_id,
         task=task,
         tutor_id=episode.tutor_id,
+        tutor_name=tutor_name,
         mode=episode.mode,
         policy_id=episode.policy_id,
         policy_version=episode.policy_version,
@@ -113,9 +117,18 @@ def _markers(db: Session, ids: list[str]) -> dict[str, list[SubtaskMarker]]:
     return found
 
 
+def _tutor_names(db: Session, tutor_ids: set[int]) -> dict[int, str]:
+    if not tutor_ids:
+        return {}
+    query = select(User.id, User.username).where(User.id.in_(tutor_ids))
+    return {user_id: username for user_id, username in db.execute(query).all()}
+
+
 def list_episodes(
-    db: Session, f: EpisodeFilter, *, limit: int, offset: int
+    db: Session, f: EpisodeFilter, *, limit: int, offset: int, tutor_names: bool = False
 ) -> tuple[list[EpisodePublic], int]:
+    """A page of the episodes ``f`` selects, newest first, and their total; with
+    ``tutor_names`` each carries its tutor's username."""
     base = select(Episode, Task.name).join(Task, Task.id == Episode.task_id)
     query = filter_episodes(base, f)
     total = db.scalar(select(func.count()).select_from(query.subquery())) or 0
@@ -123,7 +136,16 @@ def list_episodes(
         query.order_by(Episode.started_at.desc(), Episode.id).limit(limit).offset(offset)
     ).all()
     markers = _markers(db, [row[0].id for row in rows])
-    return [to_public(ep, name, markers[ep.id]) for ep, name in rows], total
+    names = (
+        _tutor_names(db, {ep.tutor_id for ep, _ in rows if ep.tutor_id is not None})
+        if tutor_names
+        else {}
+    )
+    items = [
+        to_public(ep, task, markers[ep.id], None if ep.tutor_id is None else names.get(ep.tutor_id))
+        for ep, task in rows
+    ]
+    return items, total
 
 
 def get_episode(

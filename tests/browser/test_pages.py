@@ -220,3 +220,8 @@ def test_my_episodes_lists_only_mine_and_an_undetected_success_reads_as_disputed
     labeler.goto(f"{api.url}/episodes")
     expect(labeler.locator("#episodes tbody tr[data-episode]")).to_have_count(3)
     expect(labeler.locator(f"tr[data-episode='{disputed}'] .badge")).to_have_class("badge disputed")
+    # ... blind to who recorded them; an admin reads the tutor's name there.
+    tutor_cell = f"tr[data-episode='{disputed}'] td:nth-child(4)"
+    expect(labeler.locator(tutor_cell)).to_have_text(f"#{ada.id}")
+    admin.goto(f"{api.url}/episodes")
+    expect(admin.locator(tutor_cell)).to_have_text("ada")

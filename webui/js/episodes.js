@@ -41,7 +41,8 @@ async function refresh() {
     row.insertCell().textContent = new Date(e.started_at).toLocaleString();
     row.insertCell().textContent = e.task;
     row.insertCell().textContent = e.robot_id;
-    row.insertCell().textContent = e.tutor_id == null ? '—' : `#${e.tutor_id}`;
+    // A name for supervisors and admins; labelers, who label blind, see a number.
+    row.insertCell().textContent = e.tutor_id == null ? '—' : (e.tutor_name ?? `#${e.tutor_id}`);
     row.insertCell().textContent = formatDuration(e.duration_s);
     row.insertCell().append(outcomeBadge(e));
     row.insertCell().textContent = String(e.markers.filter((m) => m.source === 'tutor').length);

@@ -8,7 +8,7 @@ from sqlalchemy.orm import Session
 from backend.config import Settings
 from backend.episodes.models import Episode
 from backend.fleet.service import ensure_robot, get_task_by_name
-from tests.factories import bearer, make_user, token_for
+from tests.factories import bearer, make_episode, make_user, token_for
 from tests.services import ApiServer
 
 
@@ -59,3 +59,25 @@ def test_a_soft_deleted_episode_is_hidden_from_everyone_and_admins_can_list_it(
     refused = http.get("/api/episodes", params={"deleted": "true"}, headers=owner)
     assert refused.status_code == 403
     assert refused.json()["error"]["message"] == "only admins can list deleted episodes"
+
+
+def test_the_tutors_name_is_listed_for_supervisors_admins_and_the_tutor_not_for_labelers(
+    api: ApiServer, http: httpx.Client, db: Session
+) -> None:
+    ada = make_user(db, "tutor", username="ada")
+    make_episode(db, tutor_id=ada.id)
+    make_episode(db, tutor_id=None, mode="policy")
+    # Who lists the episodes → the tutor names they see (None: blind), by hand.
+    expected: dict[tuple[str, ...], list[str | None]] = {
+        ("supervisor",): ["ada", None],
+        ("admin",): ["ada", None],
+        ("labeler",): [None, None],
+        ("labeler", "supervisor"): ["ada", None],
+    }
+    for roles, names in expected.items():
+        token = bearer(token_for(db, make_user(db, *roles)))
+        items = http.get("/api/episodes", headers=token).json()["items"]
+        by_mode = sorted(items, key=lambda e: e["mode"] != "teleop")
+        assert [e["tutor_name"] for e in by_mode] == names, roles
+    own = http.get("/api/episodes", headers=bearer(token_for(db, ada))).json()["items"]
+    assert [e["tutor_name"] for e in own] == ["ada"]
