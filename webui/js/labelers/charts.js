@@ -202,9 +202,15 @@ export class PaceScatter extends Chart {
     ctx.save();
     ctx.font = `${Math.round(12 * uPlot.pxRatio)}px system-ui, sans-serif`;
     ctx.fillStyle = INK;
-    ctx.textAlign = 'left';
     ctx.textBaseline = 'middle';
-    for (const dot of this._dotsOf(u)) ctx.fillText(dot.name, dot.x + 8 * uPlot.pxRatio, dot.y);
+    const gap = 8 * uPlot.pxRatio;
+    const right = u.bbox.left + u.bbox.width;
+    for (const dot of this._dotsOf(u)) {
+      // A name that would run past the plot's right edge goes on the dot's left instead.
+      const fits = dot.x + gap + ctx.measureText(dot.name).width <= right;
+      ctx.textAlign = fits ? 'left' : 'right';
+      ctx.fillText(dot.name, fits ? dot.x + gap : dot.x - gap, dot.y);
+    }
     ctx.restore();
   }
 }
