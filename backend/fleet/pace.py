@@ -27,7 +27,6 @@ MIN_SAMPLES = 20
 class _ShardPace:
     samples: deque[tuple[float, float]] = field(default_factory=deque)  # (at [s], factor)
     behind: bool = False
-    last_heartbeat: float | None = None
 
 
 class PaceWatch:
@@ -50,12 +49,11 @@ class PaceWatch:
             if factor is None or at is None:
                 continue
             shard = int(status.get("shard", 0))
-            pace = self._shards.setdefault(shard, _ShardPace())
-            if pace.last_heartbeat == at:
-                continue
-            pace.last_heartbeat = at
-            pace.samples.append((float(at), float(factor)))
-            while pace.samples and pace.samples[0][0] < float(at) - WINDOW_S:
+            pace, at = self._shards.setdefault(shard, _ShardPace()), float(at)
+            if pace.samples and pace.samples[-1][0] == at:
+                continue  # the newest sample is this heartbeat's
+            pace.samples.append((at, float(factor)))
+            while pace.samples[0][0] < at - WINDOW_S:
                 pace.samples.popleft()
             if len(pace.samples) < MIN_SAMPLES:
                 continue
